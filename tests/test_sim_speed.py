@@ -8,7 +8,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from biomill_hardware.material.workpiece import _deflection
+from biomill_hardware.material.kernel import deflection as _deflection
 from biomill_hardware.mujoco.robot import READY_Q, Servo, _unobserved_stages
 from biomill_hardware.mujoco.scene import build_scene
 
@@ -73,3 +73,31 @@ def test_closed_form_lift_is_the_fixed_point_of_the_thrust_balance() -> None:
     assert _deflection(0.0, r, 1.0) == 0.0
     assert _deflection(-0.01, r, 1.0) == 0.0
     assert _deflection(0.1, r, 0.0) == 0.0
+
+
+def test_compiled_envelope_matches_the_numpy_reference() -> None:
+    """The compiled kernel's envelope is ``capsule_lower_envelope`` (same arithmetic): same
+    covered cells and heights to 1e-12 mm on random segments, vertical moves included."""
+    from biomill_hardware.material.envelope import capsule_lower_envelope
+    from biomill_hardware.material.kernel import max_indentation, mill_box
+
+    rng = np.random.default_rng(7)
+    x = np.linspace(-1.2, 1.2, 61)
+    worst = 0.0
+    for k in range(300):
+        p0 = rng.uniform(-0.5, 0.5, 3)
+        p1 = p0 + (rng.normal(0.0, 0.05, 3) if k % 10 else np.array([0.0, 0.0, 0.01]))
+        want = capsule_lower_envelope(x, x, p0, p1, 0.5)
+        # beta = 0 (rigid) and an inner boundary far below: top becomes min(top, env)
+        top = np.full((61, 61), 10.0)
+        lift, _, _, _ = mill_box(x, x, top, np.full((61, 61), -10.0), p0, p1, 0.5, 0.0)
+        assert lift == 0.0
+        got = np.where(top < 10.0, top, np.inf)
+        assert np.array_equal(np.isinf(got), np.isinf(want))
+        fin = np.isfinite(want)
+        worst = max(worst, float(np.max(np.abs(got[fin] - want[fin]), initial=0.0)))
+        flat = np.zeros((61, 61))
+        depth = max_indentation(x, x, flat, p1, 0.5)
+        want_depth = max(float(np.max(-capsule_lower_envelope(x, x, p1, p1, 0.5))), 0.0)
+        assert abs(depth - want_depth) < 1e-12
+    assert worst < 1e-12

@@ -5,7 +5,6 @@ All in {Specimen} mm, N, s. Equations in docs/sim-world.md.
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 from typing import Literal
@@ -16,7 +15,7 @@ from scipy import ndimage
 
 from biomill_core.arrays import FloatArray
 from biomill_core.errors import InputError
-from biomill_hardware.material.envelope import capsule_lower_envelope
+from biomill_hardware.material import kernel
 from biomill_hardware.material.fields import smooth_field
 from biomill_hardware.material.params import (
     FT_NOISE_N,
@@ -88,13 +87,10 @@ class Workpiece:
     extra_compliance_mm_per_n: float = 0.0
     top_z_mm: FloatArray = field(init=False)
     removed_mm3: float = field(init=False, default=0.0)
-    _force_prev: float = field(init=False, default=0.0)
     _damage: _Damage = field(init=False, default_factory=_Damage)
     _pressure: FloatArray = field(init=False)
     _x: FloatArray = field(init=False)
     _y: FloatArray = field(init=False)
-    # surface normals of the (immutable) true outer surface, per cell, computed on first use
-    _normals: dict[tuple[int, int], FloatArray] = field(init=False, default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.material is None:
@@ -127,37 +123,30 @@ class Workpiece:
     ) -> tuple[slice, slice] | None:
         """The cells whose centres lie in [lo, hi] (a sphere or capsule covers no other)."""
         g = self.grid
-        i0 = math.ceil((float(lo_xy[0]) - g.x0_mm) / g.cell_mm - 1e-9)
-        i1 = math.floor((float(hi_xy[0]) - g.x0_mm) / g.cell_mm + 1e-9) + 1
-        j0 = math.ceil((float(lo_xy[1]) - g.y0_mm) / g.cell_mm - 1e-9)
-        j1 = math.floor((float(hi_xy[1]) - g.y0_mm) / g.cell_mm + 1e-9) + 1
-        i0, i1 = max(i0, 0), min(i1, g.nx)
-        j0, j1 = max(j0, 0), min(j1, g.ny)
+        j0, j1, i0, i1 = kernel.box_of(
+            g.x0_mm,
+            g.y0_mm,
+            g.cell_mm,
+            g.nx,
+            g.ny,
+            float(lo_xy[0]),
+            float(lo_xy[1]),
+            float(hi_xy[0]),
+            float(hi_xy[1]),
+        )
         if i0 >= i1 or j0 >= j1:
             return None
         return slice(j0, j1), slice(i0, i1)
 
     def _cell(self, xy: FloatArray) -> tuple[int, int]:
         g = self.grid
-        # builtin min/max: np.clip on a scalar costs ~5 us and this runs every control period
-        ix = min(max(round((float(xy[0]) - g.x0_mm) / g.cell_mm), 0), g.nx - 1)
-        iy = min(max(round((float(xy[1]) - g.y0_mm) / g.cell_mm), 0), g.ny - 1)
-        return iy, ix
+        iy, ix = kernel.cell_of(g.x0_mm, g.y0_mm, g.cell_mm, g.nx, g.ny, float(xy[0]), float(xy[1]))
+        return int(iy), int(ix)
 
     def _normal(self, iy: int, ix: int) -> FloatArray:
-        cached = self._normals.get((iy, ix))
-        if cached is not None:
-            return cached
-        g = self.grid
-        z = self.truth.outer_z_mm
-        jx0, jx1 = max(ix - 1, 0), min(ix + 1, g.nx - 1)
-        jy0, jy1 = max(iy - 1, 0), min(iy + 1, g.ny - 1)
-        dzdx = (z[iy, jx1] - z[iy, jx0]) / max((jx1 - jx0) * g.cell_mm, 1e-9)
-        dzdy = (z[jy1, ix] - z[jy0, ix]) / max((jy1 - jy0) * g.cell_mm, 1e-9)
-        n = np.array([-dzdx, -dzdy, 1.0])
-        out: FloatArray = n / np.linalg.norm(n)
-        out.setflags(write=False)
-        self._normals[(iy, ix)] = out
+        out: FloatArray = np.array(
+            kernel.normal_at(self.truth.outer_z_mm, self.grid.cell_mm, iy, ix)
+        )
         return out
 
     def local_k_b(self, xy: FloatArray) -> float:
@@ -227,9 +216,9 @@ class Workpiece:
         if box is None:
             return 0.0
         sy, sx = box
-        env = capsule_lower_envelope(self._x[sx], self._y[sy], p, p, radius_mm)
-        over = self.top_z_mm[sy, sx] - env
-        return float(max(np.max(over), 0.0))
+        return float(
+            kernel.max_indentation(self._x[sx], self._y[sy], self.top_z_mm[sy, sx], p, radius_mm)
+        )
 
     def probe(
         self, p_mm: ArrayLike, radius_mm: float, compliance_mm_n: ArrayLike | None = None
@@ -294,76 +283,43 @@ class Workpiece:
     ) -> CutResult:
         """Sweep the burr centre from ``p0_mm`` to ``p1_mm`` (mm, {Specimen}).
 
-        Spinning: the structure under the thrust of the previous segment and the tool deflect
-        by F_prev * compliance, so the cut is that much shallower; runout enlarges the cutting
-        sphere; material above the capsule's lower envelope is removed (top = min(top, env)).
+        Spinning: tool and structure deflect by the lift at which the thrust of the engaged
+        depth balances it (quasi-static), so the cut is that much shallower; runout enlarges
+        the cutting sphere; material above the capsule's lower envelope is removed
+        (top = min(top, env)).
         Not spinning: nothing is removed and the force is the probing response at ``p1_mm``.
         """
         p0 = np.asarray(p0_mm, dtype=np.float64).reshape(3)
         p1 = np.asarray(p1_mm, dtype=np.float64).reshape(3)
         if not spinning:
-            self._force_prev = 0.0
             return CutResult(self.probe(p1, radius_mm), 0, 0.0, False, -np.inf)
         m = self.params
-        r_cut = radius_mm + m.runout_mm
-        x0, y0, x1, y1 = float(p0[0]), float(p0[1]), float(p1[0]), float(p1[1])
-        lo = (min(x0, x1) - r_cut, min(y0, y1) - r_cut)
-        hi = (max(x0, x1) + r_cut, max(y0, y1) + r_cut)
-        box = self._bbox(lo, hi)
-        if box is None:
-            self._force_prev = 0.0
-            return CutResult(np.zeros(3), 0, 0.0, False, -np.inf)
-        sy, sx = box
-        iy, ix = self._cell(p1[:2])
-        k_s = self.local_k_b(p1[:2])  # intact local shell stiffness (Reissner)
-        compliance = 1.0 / m.tool_stiffness_n_per_mm + 1.0 / k_s + self.extra_compliance_mm_per_n
-        x, y = self._x[sx], self._y[sy]
-        top = self.top_z_mm[sy, sx]
-        inner = self.truth.inner_z_mm[sy, sx]
-        # In-place arithmetic on the box (~2,800 cells): this runs once per control period.
-        env = capsule_lower_envelope(x, y, p0, p1, r_cut)  # +inf where not covered
-        cut0 = env < top - 1e-12
-        cut0 &= top > inner
-        press = float(self._pressure[iy, ix])
-        lift = 0.0
-        # highest top among the cells being cut (-inf: none); np.where + max is ~10x faster
-        # here than a masked max (np.max(..., where=...))
-        top_engaged = float(np.where(cut0, top, -np.inf).max())
-        if top_engaged > -np.inf:
-            # quasi-static equilibrium: the thrust of the engaged depth d0 - lift deflects
-            # tool, structure (and servo) by exactly lift (min(env) is over covered cells:
-            # uncovered ones are +inf and some cell is covered since cut0 has one)
-            d0 = min(top_engaged - float(env.min()), r_cut)
-            k_line = m.line_load_n_per_mm * press * 2.0
-            lift = _deflection(d0, r_cut, k_line * compliance)
-            env += lift  # a vertical lift raises the whole envelope
-        # shell removed = top - max(min(top, env), inner), clipped at 0
-        shell = np.minimum(top, env)
-        np.maximum(shell, inner, out=shell)
-        np.subtract(top, shell, out=shell)
-        np.maximum(shell, 0.0, out=shell)
-        removed_cells = int(np.count_nonzero(shell))
-        vol = float(shell.sum()) * self.grid.cell_mm**2
-        np.minimum(top, env, out=top)  # top is a view into top_z_mm
+        force = np.zeros(3)
+        # the whole sweep in one compiled call (kernel.py): box, local stiffness, thrust
+        # balance, envelope and the in-place height update of top_z_mm
+        removed_cells, height, overcut = kernel.mill_segment(
+            self._x,
+            self._y,
+            self.top_z_mm,
+            self.truth.inner_z_mm,
+            self.truth.outer_z_mm,
+            self._pressure,
+            p0,
+            p1,
+            radius_mm + m.runout_mm,
+            m.k_b_n_per_mm,
+            m.site_thickness_mm,
+            1.0 / m.tool_stiffness_n_per_mm + self.extra_compliance_mm_per_n,
+            m.line_load_n_per_mm,
+            m.tangential_ratio,
+            force,
+        )
+        vol = height * self.grid.cell_mm**2
         self.removed_mm3 += vol
-        # damage: the spinning cutter passed the inner boundary by more than the tolerance
-        # (inner - inf = -inf on uncovered cells, so the max is over covered cells)
-        np.subtract(inner, env, out=env)
-        overcut = float(env.max())
         damage = overcut > m.damage_tol_mm
         if damage:
             self._damage.events += 1
         self._damage.max_overcut_mm = max(self._damage.max_overcut_mm, overcut)
-        # thrust: line load x engaged chord x local resistance (Kienzle-type, exponent 0)
-        f_n = lift / compliance if removed_cells else 0.0
-        self._force_prev = f_n
-        normal = self._normal(iy, ix)
-        move = p1 - p0
-        move_t = move - (move @ normal) * normal
-        nt = math.sqrt(float(move_t @ move_t))
-        force = f_n * normal
-        if nt > 1e-12:
-            force = force - m.tangential_ratio * f_n * move_t / nt
         return CutResult(force, removed_cells, vol, bool(damage), overcut)
 
     # ------------------------------------------------------------ outcome
@@ -416,19 +372,6 @@ class Workpiece:
             sim_time_s=sim_time_s,
             wall_time_s=wall_time_s,
         )
-
-
-def _deflection(d0: float, r_cut: float, beta: float) -> float:
-    """The lift L in [0, d0] with L = beta * chord(d0 - L), chord(d) = sqrt(2 r d - d^2): the
-    deflection at which the thrust k_line * chord of the engaged depth d0 - L, through the
-    compliance (beta = k_line * compliance), equals L. Squaring gives
-    (1 + b^2) L^2 + 2 b^2 (r - d0) L - b^2 d0 (2 r - d0) = 0; its positive root is written
-    without cancellation (r - d0 >= 0). It replaces a 30-step bisection (same root to 1e-9)."""
-    if d0 <= 0.0 or beta <= 0.0:
-        return 0.0
-    g = d0 * (2.0 * r_cut - d0)
-    h = r_cut - d0
-    return beta * g / (beta * h + math.sqrt((beta * h) ** 2 + (1.0 + beta * beta) * g))
 
 
 def _inside_polygon(x: FloatArray, y: FloatArray, poly: FloatArray) -> NDArray[np.bool_]:

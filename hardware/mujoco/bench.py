@@ -31,7 +31,7 @@ import numpy as np
 from biomill_core.frames import R, Specimen
 from biomill_core.geometry import Points
 from biomill_hardware.material import removal_throughput
-from biomill_hardware.material.envelope import kernel_throughput
+from biomill_hardware.material.kernel import kernel_throughput
 from biomill_hardware.mujoco.backend import MujocoConfig, MujocoRig, _engine_of, workpiece_of
 from biomill_hardware.mujoco.robot import BURR_RADIUS_M, PHYSICS_DT_S
 from biomill_hardware.mujoco.scene import WORKSPACE_CENTRE_R_MM

@@ -1,10 +1,10 @@
 """Honesty statistics of the simulated world (``biomill sim stats``).
 
 Samples N specimens and reports the ground-truth figures a reader checks against the
-literature. Depth errors come from open-loop milling simulated kinematically: the burr centre
-follows the commanded path exactly and the material model's own compliance chain (tool,
-structure, plus the arm servo's compliance ``SERVO_STIFFNESS_N_PER_MM`` that MuJoCo supplies
-in the backend) makes the realised depth deviate; no MuJoCo is involved here.
+literature. Depth errors come from open-loop milling in the full MuJoCo world: the servoed
+arm tracks the commanded circle with the spindle on, and the tracking error, the servo's
+yielding to the cutting force and the material's compliance chain make the realised depth
+deviate from the commanded one.
 """
 
 from __future__ import annotations
@@ -14,11 +14,9 @@ from typing import Any
 import numpy as np
 
 from biomill_core.arrays import FloatArray
-from biomill_hardware.material.params import (
-    BURR_RADIUS_MM,
-    FT_NOISE_N,
-    SERVO_STIFFNESS_N_PER_MM,
-)
+from biomill_core.frames import R, Specimen
+from biomill_core.geometry import Points
+from biomill_hardware.material.params import BURR_RADIUS_MM, FT_NOISE_N
 from biomill_hardware.material.workpiece import Workpiece
 from biomill_hardware.specimens import SpecimenKind, SpecimenTruth, make_specimen
 
@@ -28,8 +26,8 @@ default 1.5 mm mouse window, a 1 mm cochleostomy."""
 DEPTH_CIRCLE_MM: dict[str, float] = {"egg": 2.0, "mouse": 1.5, "cochlea": 1.0}
 """Radius of the open-loop circle of the depth test (the paper's Table IV: r = 2 mm)."""
 COMMANDED_DEPTHS_MM = (0.06, 0.09, 0.12)
-DEPTH_STEP_MM = 0.005
-"""Path step of the kinematic milling (5 um: 5 ms at the paper-scale feed of 1 mm/s)."""
+DEPTH_FEED_MM_S = 0.5
+"""Feed of the depth test: the controllers' milling feed (``feed_mm_s``)."""
 DEPTH_SPECIMENS_MAX = 6
 
 
@@ -88,26 +86,36 @@ def measured_kt_over_kb(truth: SpecimenTruth) -> tuple[float, float]:
     return kb0, ke / ks
 
 
-def open_loop_depth_errors(truth: SpecimenTruth, depth_mm: float) -> FloatArray:
+def open_loop_depth_errors(truth: SpecimenTruth, depth_mm: float, seed: int) -> FloatArray:
     """Commanded minus realised depth (mm) at the path points of an open-loop circle cut at
-    ``depth_mm`` below the true surface (positive: shallower than commanded)."""
-    wp = Workpiece(truth, extra_compliance_mm_per_n=1.0 / SERVO_STIFFNESS_N_PER_MM)
+    ``depth_mm`` below the true surface by the MuJoCo rig (positive: shallower than
+    commanded). The burr plunges at the circle's start, mills one turn at
+    ``DEPTH_FEED_MM_S`` and the first 5 % of the circle (re-milled on closing) is skipped."""
+    from biomill_hardware.mujoco.backend import MujocoConfig, MujocoRig, workpiece_of
+
     site = window_site(truth)
     g = truth.grid
     rc = DEPTH_CIRCLE_MM[truth.kind]
-    n = int(np.ceil(2 * np.pi * rc / DEPTH_STEP_MM))
-    a = np.linspace(0.0, 2 * np.pi, n + 1)
+    a = np.linspace(0.0, 2 * np.pi, 721)
     px = site[0] + rc * np.cos(a)
     py = site[1] + rc * np.sin(a)
     ix = np.clip(np.round((px - g.x0_mm) / g.cell_mm).astype(int), 0, g.nx - 1)
     iy = np.clip(np.round((py - g.y0_mm) / g.cell_mm).astype(int), 0, g.ny - 1)
     surf = truth.outer_z_mm[iy, ix]
-    pz = surf - depth_mm + BURR_RADIUS_MM
-    path = np.column_stack([px, py, pz])
-    for k in range(n):
-        wp.mill(path[k], path[k + 1], BURR_RADIUS_MM, True)
-    real = surf - wp.top_z_mm[iy, ix]
-    skip = n // 20  # the cut's entry, milled again on closing the circle
+    path_s = np.column_stack([px, py, surf - depth_mm + BURR_RADIUS_MM])
+    path = truth.pose.apply(Points(Specimen, path_s))
+    above = truth.pose.apply(Points(Specimen, path_s[:1] + np.array([0.0, 0.0, 1.0])))
+    rig = MujocoRig(MujocoConfig(), truth, seed, microscope=False)
+    try:
+        rig.arm.follow(above, 5.0)
+        rig.spindle.set_running(True)
+        rig.arm.follow(Points(R, path.xyz[:1]), 0.2)
+        rig.arm.follow(path, DEPTH_FEED_MM_S)
+        rig.spindle.set_running(False)
+        real = surf - workpiece_of(rig).top_z_mm[iy, ix]
+    finally:
+        rig.close()
+    skip = len(a) // 20
     out: FloatArray = (depth_mm - real)[skip:]
     return out
 
@@ -128,7 +136,7 @@ def sim_stats(kind: SpecimenKind, n: int = 20, seed: int = 0) -> dict[str, Any]:
         ratios.append(ratio)
         if i < DEPTH_SPECIMENS_MAX:
             for d in COMMANDED_DEPTHS_MM:
-                errors[d].append(open_loop_depth_errors(truth, d))
+                errors[d].append(open_loop_depth_errors(truth, d, seed + i))
     depth: dict[str, dict[str, float]] = {}
     for d, errs in errors.items():
         e = np.concatenate(errs)

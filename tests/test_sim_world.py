@@ -125,11 +125,12 @@ def test_removal_never_adds_material_and_counts_only_shell() -> None:
 def test_thrust_makes_the_cut_shallower_and_grows_with_depth() -> None:
     errs = []
     for depth in (0.06, 0.12):
-        wp = Workpiece(flat_truth(), extra_compliance_mm_per_n=1 / 30)
+        wp = Workpiece(flat_truth())
         assert wp.material is not None
         from dataclasses import replace
 
-        wp.material = replace(wp.material, runout_mm=0.0)
+        # a soft tool side (30 N/mm, servo-like) makes the thrust's effect plain
+        wp.material = replace(wp.material, runout_mm=0.0, tool_stiffness_n_per_mm=30.0)
         z = -depth + 0.5
         forces = []
         for a in np.arange(-2.0, 2.0, 0.005):
@@ -307,3 +308,25 @@ def test_mouse_specimen_thickness_matches_the_readme() -> None:
     counts = np.bincount(tr.labels.ravel(), minlength=len(names))
     for n in ("sagittal", "coronal", "parietal_left", "parietal_right"):
         assert counts[names.index(n)] > 100, n
+
+
+def test_sim_stats_schema_and_plausible_figures() -> None:
+    from biomill_hardware.stats import sim_stats
+
+    d = sim_stats("cochlea", 2, 0)
+    assert set(d) >= {
+        "thickness_mm",
+        "k_b",
+        "kt_over_kb",
+        "ft_noise_n",
+        "depth_error_mm",
+        "stereo_reprojection_px",
+        "n",
+    }
+    assert set(d["thickness_mm"]) >= {"mean", "between_std", "within_std"}
+    assert 0.3 <= d["thickness_mm"]["mean"] <= 1.0  # the promontory wall
+    assert 0.0 < d["kt_over_kb"]["mean"] < 1.0  # support loss softens the response
+    assert set(d["depth_error_mm"]) == {"0.06", "0.09", "0.12"}
+    for e in d["depth_error_mm"].values():
+        # the MuJoCo rig mills within a few tens of micrometres of the commanded depth
+        assert abs(e["mean"]) <= e["rmse"] + 1e-9 and 0.0 < e["rmse"] < 0.05

@@ -89,12 +89,6 @@ TOOL_STIFFNESS_N_PER_MM = 200.0
 """Burr shank and spindle bearings along the thrust (modelling choice: a 1 mm steel shank
 of about 10 mm free length has 3EI/L^3 ~ 30 N/mm laterally, far stiffer axially)."""
 
-SERVO_STIFFNESS_N_PER_MM = 30.0
-"""Effective stiffness of the position-servoed arm at the burr, used only by the kinematic
-(MuJoCo-free) simulations of ``biomill_hardware.stats``; in the backend the MuJoCo servo
-supplies the arm's compliance itself. Order of magnitude of hardware/mujoco/arm.xml's gains
-(joint kp 2000-4500 N m/rad at ~0.5 m reach: ~10-20 N/mm per joint; feed kp 100 N/mm)."""
-
 FT_NOISE_N = 1.0 / 320.0
 FT_NOISE_NMM = 1.0 / 64.0
 """F/T noise std per axis: ATI Nano17 (SI-12-0.12 calibration) resolution, 1/320 N and

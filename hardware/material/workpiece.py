@@ -76,15 +76,10 @@ class _Damage:
 class Workpiece:
     """The specimen's current state. ``Workpiece(truth)``; ``truth.material`` must be a
     ``MaterialParams`` (as ``make_specimen`` draws it) unless ``material`` is given.
-
-    ``extra_compliance_mm_per_n`` adds a compliance in series with tool and structure: the
-    backend leaves it 0 (MuJoCo's servo yields by itself); kinematic simulations without
-    MuJoCo (``biomill_hardware.stats``) put the arm servo's compliance there.
     """
 
     truth: SpecimenTruth
     material: MaterialParams | None = None
-    extra_compliance_mm_per_n: float = 0.0
     top_z_mm: FloatArray = field(init=False)
     removed_mm3: float = field(init=False, default=0.0)
     _damage: _Damage = field(init=False, default_factory=_Damage)
@@ -309,7 +304,7 @@ class Workpiece:
             radius_mm + m.runout_mm,
             m.k_b_n_per_mm,
             m.site_thickness_mm,
-            1.0 / m.tool_stiffness_n_per_mm + self.extra_compliance_mm_per_n,
+            1.0 / m.tool_stiffness_n_per_mm,
             m.line_load_n_per_mm,
             m.tangential_ratio,
             force,

@@ -182,7 +182,8 @@ def demo(seed: int, record: str, as_json: bool) -> None:
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
 @click.pass_context
 def experiment(ctx: click.Context, name: str | None, as_json: bool) -> None:
-    """Run experiment NAME; its options are the fields of its config (see --help-options)."""
+    """Run experiment NAME; its options are the fields of its config (an unknown option
+    lists the valid ones)."""
     registry = _registry()
     names = registry.names(Experiment)
     if name is None:

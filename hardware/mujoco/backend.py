@@ -88,7 +88,8 @@ class MujocoConfig:
     knots are interpolated linearly (the Cartesian deviation this causes is below 1 nm).
     ``settle_s``: ``follow`` keeps servoing at the last point this long before returning.
     ``targets_dir``: a directory of mouse CT scans and landmark files in the maga2017 layout
-    ("" = the shared maga2017 targets).
+    ("" = the shared maga2017 targets); ``scan``: which of its scans a mouse specimen is (a
+    strain name, e.g. "A_J_"; "" = drawn from the seed).
     ``calibration_seed``: which lab calibration session the rig's stereo calibration is.
     """
 
@@ -100,6 +101,7 @@ class MujocoConfig:
     ik_spacing_mm: float = 0.05
     settle_s: float = 0.05
     targets_dir: str = ""
+    scan: str = ""
     calibration_seed: int = 0
 
 
@@ -516,6 +518,7 @@ class MujocoBackend(Backend, Evaluator):
             specimen,  # type: ignore[arg-type]
             seed,
             targets_dir=targets,
+            scan=self.config.scan or None,
             holder_r_mm=tuple(centre),  # type: ignore[arg-type]
         )
         return MujocoRig(self.config, truth, seed)

@@ -23,7 +23,7 @@ class WindowConfig:
     """``sets`` are extra ``role.param=value`` overrides applied to every run."""
 
     trials: int = 20
-    seed: int = 1000  # specimens 1000.. are never used to calibrate parameters
+    seed: int = 0  # specimens 0..; parameters are calibrated on seeds >= 1000 only
     controller: tuple[str, ...] = ("open_loop", "state_adaptive")
     radius_mm: float = 3.0
     shape_trials: int = 5

@@ -1,0 +1,98 @@
+"""``biomill experiment cranial``: the paper's Experiment V (in vivo mouse cranial windows), in
+simulation.
+
+Every geometry of the mouse task (circle, obround, square and the large circle across the
+sagittal suture) is milled autonomously on each of the first ``scans`` CT scans of
+``targets`` (maga2017 layout), with the task's default components (the paper's pipeline:
+stereo, segmentation, semantic registration, hybrid calibration, state-adaptive control).
+Outcomes come from each scan's truth (the backend's evaluator). The paper: 15 of 15 windows
+succeeded, 8.0-46.5 min each.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from biomill_core.component import ComponentSpec
+from biomill_core.errors import InputError
+from biomill_core.hookspecs import hookimpl
+from biomill_core.interfaces import Experiment
+from biomill_core.paths import maga2017_dir
+from biomill_core.registry import Registry
+from biomill_plugins.datasets.maga2017 import list_targets
+from biomill_plugins.experiments.trials import Trial, run_trial, summarise, table
+
+GEOMETRIES = ("circle", "obround", "square", "cross_suture_circle")
+
+
+@dataclass(frozen=True)
+class CranialConfig:
+    """``targets``: maga2017-layout directory ("" = the shared one); ``scans``: how many of
+    its scans (in name order, 0 = all); ``geometry``: which window shapes; ``sets``: extra
+    ``role.param=value`` overrides applied to every run."""
+
+    targets: str = ""
+    scans: int = 4
+    geometry: tuple[str, ...] = GEOMETRIES
+    controller: str = "state_adaptive"
+    seed: int = 2000  # rig seeds (holder pose, noise); never used to calibrate parameters
+    sets: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.scans < 0:
+            raise ValueError(f"scans must be >= 0 (0 = all), got {self.scans}")
+        bad = [g for g in self.geometry if g not in GEOMETRIES]
+        if bad or not self.geometry:
+            raise ValueError(f"geometry {bad or '()'} is not valid; valid: {', '.join(GEOMETRIES)}")
+
+
+class Cranial(Experiment):
+    """Mouse cranial windows of every geometry on real CT scans."""
+
+    def __init__(self, config: CranialConfig) -> None:
+        self.config = config
+
+    def run(self, registry: Registry) -> Mapping[str, Any]:
+        c = self.config
+        root = maga2017_dir(c.targets or None)
+        names = sorted(r.name for r in list_targets(root))
+        if not names:
+            raise InputError(f"no targets in {str(root)!r}")
+        names = names[: c.scans] if c.scans else names
+        base = [
+            "task.name=mouse_cranial_window",
+            f"controller.name={c.controller}",
+            "recorder.name=null",
+            f"backend.targets_dir={root}",
+            *c.sets,
+        ]
+        geometries: dict[str, Any] = {}
+        for g in c.geometry:
+            trials: list[Trial] = []
+            per_scan: dict[str, str] = {}
+            for k, name in enumerate(names):
+                t = run_trial(
+                    registry, [*base, f"task.shape={g}", f"backend.scan={name}"], c.seed + k
+                )
+                trials.append(t)
+                per_scan[name] = t.outcome
+            geometries[g] = {**summarise(trials), "per_scan": per_scan}
+        return {"geometries": geometries, "targets": len(names), "scans": names}
+
+    def report(self, result: Mapping[str, Any]) -> str:
+        return table(result["geometries"], f"cranial, {result['targets']} scans")
+
+
+@hookimpl
+def biomill_components() -> list[ComponentSpec[Any, Any]]:
+    return [
+        ComponentSpec(
+            Experiment,
+            "cranial",
+            Cranial,
+            CranialConfig,
+            "Experiment V: mouse cranial windows of every geometry on the CT scans.",
+        )
+    ]

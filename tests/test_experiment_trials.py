@@ -1,0 +1,82 @@
+"""The window (Table V) and cranial (Experiment V) experiments' bookkeeping and JSON schemas,
+with the procedure itself replaced by a recorder of what would run (the procedures are
+covered by the controller and run-loop tests; a full trial takes minutes)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import pytest
+
+from biomill_core.registry import Registry
+from biomill_plugins.experiments import cranial, trials, window
+from biomill_plugins.experiments.trials import Trial
+
+RATE_KEYS = {
+    "success_rate",
+    "membrane_damage_rate",
+    "incomplete_rate",
+    "refinement_iterations_mean",
+    "sim_minutes_mean",
+    "trials",
+}
+
+
+class Recorder:
+    """Stands in for ``run_trial``: remembers each call, fails the seeds it is told to."""
+
+    def __init__(self, damage_seeds: Sequence[int] = ()) -> None:
+        self.calls: list[tuple[tuple[str, ...], int]] = []
+        self.damage = set(damage_seeds)
+
+    def __call__(self, registry: Registry, overrides: Sequence[str], seed: int) -> Trial:
+        self.calls.append((tuple(overrides), seed))
+        outcome = "membrane_damage" if seed in self.damage else "success"
+        return Trial(seed, outcome, 2, 10.0, 1.0, None, ("S_open", "S_term"))
+
+
+def test_window_runs_every_controller_on_the_same_specimens(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    rec = Recorder(damage_seeds=[1])
+    monkeypatch.setattr(trials, "run_trial", rec)
+    cfg = window.WindowConfig(trials=3, shape_trials=2)
+    out: dict[str, Any] = dict(window.Window(cfg).run(Registry.load()))
+    assert set(out["controllers"]) == {"open_loop", "state_adaptive"}
+    for summary in out["controllers"].values():
+        assert set(summary) >= RATE_KEYS
+        assert summary["trials"] == 3
+        assert summary["success_rate"] == pytest.approx(2 / 3)
+        assert summary["membrane_damage_rate"] == pytest.approx(1 / 3)
+    seeds = {
+        name: [
+            s for o, s in rec.calls if f"controller.name={name}" in o and "task.shape=circle" in o
+        ]
+        for name in cfg.controller
+    }
+    assert seeds["open_loop"] == seeds["state_adaptive"] == [0, 1, 2]
+    assert set(out["shapes"]) == {"square", "triangle"}
+    assert all(set(s) >= RATE_KEYS for s in out["shapes"].values())
+    assert "3 " in window.Window(cfg).report(out)
+
+
+def test_cranial_runs_every_geometry_on_each_scan(monkeypatch: pytest.MonkeyPatch) -> None:
+    rec = Recorder()
+    monkeypatch.setattr(trials, "run_trial", rec)
+    monkeypatch.setattr(cranial, "run_trial", rec)
+    cfg = cranial.CranialConfig(scans=2)
+    out: dict[str, Any] = dict(cranial.Cranial(cfg).run(Registry.load()))
+    assert out["targets"] == 2 and len(out["scans"]) == 2
+    assert set(out["geometries"]) == set(cranial.GEOMETRIES)
+    for g, summary in out["geometries"].items():
+        assert set(summary) >= RATE_KEYS and summary["trials"] == 2
+        assert set(summary["per_scan"]) == set(out["scans"])
+        runs = [o for o, _ in rec.calls if f"task.shape={g}" in o]
+        assert sorted(o[-1] for o in runs) == sorted(f"backend.scan={n}" for n in out["scans"])
+    assert len(rec.calls) == 2 * len(cranial.GEOMETRIES)
+
+
+def test_cranial_rejects_an_unknown_geometry() -> None:
+    with pytest.raises(ValueError, match="valid: circle, obround"):
+        cranial.CranialConfig(geometry=("hexagon",))

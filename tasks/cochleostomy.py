@@ -2,7 +2,10 @@
 
 The opening is centred on the prior's ``cochleostomy_site`` (inferior of the round window),
 with u pointing from the round window towards the site. The bone there is a few tenths of a
-millimetre over fluid, so breakthrough is sensed by force (``force_breakthrough``).
+millimetre over fluid. Boundary status comes from active probing (``relative_stiffness``,
+the paper's structure-independent index); a passive force-breakthrough perceiver (Coulson
+et al. 2008) is not built yet: the simulated thrust does not yet fall at breakthrough
+(docs/sim-world.md).
 """
 
 from __future__ import annotations
@@ -53,7 +56,7 @@ class Cochleostomy(Task):
             "detector": "classical_tip",
             "calibrator": "hybrid",
             "trajectory": "open_loop_spline",
-            "perceiver": "force_breakthrough",
+            "perceiver": "relative_stiffness",
             "controller": "state_adaptive",
         }
 

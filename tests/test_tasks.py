@@ -15,6 +15,7 @@ import numpy as np
 import open3d as o3d
 import pytest
 
+from biomill_core import config
 from biomill_core.config import parse_params
 from biomill_core.errors import ConfigError, InputError
 from biomill_core.frames import Pri
@@ -260,8 +261,10 @@ def test_task_names_its_specimen_and_every_role(
     defaults = t.default_components()
     assert set(defaults) == set(ROLES)
     assert defaults["prior"] == prior
-    want_perceiver = "force_breakthrough" if task == "cochleostomy" else "relative_stiffness"
-    assert defaults["perceiver"] == want_perceiver
+    assert defaults["perceiver"] == "relative_stiffness"
+    for role, name in defaults.items():  # wiring: every default is an installed component
+        kind = config.ROLES[role]
+        assert name in registry.names(kind), f"{task}: {role} {name!r} is not installed"
 
 
 # ---------------------------------------------------------------- eggshell

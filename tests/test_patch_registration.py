@@ -4,14 +4,13 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from biomill_core.component import NoConfig
 from biomill_core.errors import InputError, RegistrationFailed
 from biomill_core.frames import Mi, Pri
 from biomill_core.geometry import Directions, Points, Transform
 from biomill_core.values import Image, LabelledPointCloud, SurfaceMap
 from biomill_plugins.priors.egg import EggAverage, EggAverageConfig
 from biomill_plugins.registration.patch import PatchCentre, PatchCentreConfig
-from biomill_plugins.segmentation.single_class import SingleClass
+from biomill_plugins.segmentation.single_class import SingleClass, SingleClassConfig
 
 
 def _view(yaw_deg: float) -> tuple[LabelledPointCloud[Mi], Transform[Pri, Mi]]:
@@ -62,13 +61,15 @@ def test_patch_centre_refuses_too_small_a_view() -> None:
         PatchCentre(PatchCentreConfig()).register(egg, few)
 
 
-def test_single_class_labels_everything_and_refuses_rich_schemes() -> None:
+def test_single_class_labels_everything_with_one_class() -> None:
     egg = EggAverage(EggAverageConfig()).load()
-    mask = SingleClass(NoConfig()).segment(Image(np.zeros((4, 6, 3), np.uint8)), egg.scheme)
+    img = Image(np.zeros((4, 6, 3), np.uint8))
+    mask = SingleClass(SingleClassConfig()).segment(img, egg.scheme)
     assert mask.labels.shape == (4, 6) and np.all(mask.labels == 1)
     from biomill_core.values import LabelScheme
 
-    with pytest.raises(InputError, match="one foreground class"):
-        SingleClass(NoConfig()).segment(
-            Image(np.zeros((4, 6, 3), np.uint8)), LabelScheme(("background", "a", "b"))
-        )
+    rich = LabelScheme(("background", "a", "b"))
+    assert np.all(SingleClass(SingleClassConfig()).segment(img, rich).labels == 1)
+    assert np.all(SingleClass(SingleClassConfig(label="b")).segment(img, rich).labels == 2)
+    with pytest.raises(InputError, match="valid: a, b"):
+        SingleClass(SingleClassConfig(label="background")).segment(img, rich)

@@ -1,36 +1,49 @@
-"""The segmenter for structures with one class: every pixel is the one foreground class.
+"""The segmenter for structures the view shows as one class: every pixel gets that class.
 
-An eggshell or a promontory patch has no anatomical regions to tell apart; the reconstructor
-has already cropped the cloud to the structure, so the mask only has to carry the class.
+An eggshell or a promontory patch has no anatomical regions to tell apart at the scale of the
+view; the reconstructor has already cropped the cloud to the structure, so the mask only has
+to carry the class. ``label`` names it; "" takes the scheme's first foreground class (the
+priors list the structure that fills the view first: the egg's shell, the cochlea's
+promontory).
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from biomill_core.component import ComponentSpec, NoConfig
+from biomill_core.component import ComponentSpec
 from biomill_core.errors import InputError
 from biomill_core.hookspecs import hookimpl
 from biomill_core.interfaces import Segmenter
 from biomill_core.values import Image, LabelMask, LabelScheme
 
 
-class SingleClass(Segmenter):
-    """Labels the whole image with the scheme's only foreground class."""
+@dataclass(frozen=True)
+class SingleClassConfig:
+    label: str = ""  # "" = the scheme's first foreground class
 
-    def __init__(self, config: NoConfig) -> None:
+
+class SingleClass(Segmenter):
+    """Labels the whole image with one foreground class of the scheme."""
+
+    def __init__(self, config: SingleClassConfig) -> None:
         self.config = config
 
     def segment(self, image: Image, scheme: LabelScheme) -> LabelMask:
-        if len(scheme) != 2:
+        names = scheme.names
+        if len(names) < 2:
+            raise InputError(f"single_class needs a foreground class; the scheme is {names}")
+        label = self.config.label or names[1]
+        if label not in names[1:]:
             raise InputError(
-                f"single_class needs a scheme with one foreground class; got {scheme.names}. "
-                "Use a learned or classical segmenter for anatomies with regions."
+                f"single_class: label {label!r} is not a foreground class; valid: "
+                f"{', '.join(names[1:])}"
             )
         w, h = image.size
-        return LabelMask(np.ones((h, w), dtype=np.int64), scheme)
+        return LabelMask(np.full((h, w), names.index(label), dtype=np.int64), scheme)
 
 
 @hookimpl
@@ -40,7 +53,7 @@ def biomill_components() -> list[ComponentSpec[Any, Any]]:
             Segmenter,
             "single_class",
             SingleClass,
-            NoConfig,
-            "Featureless structures (egg, promontory): every pixel is the one foreground class.",
+            SingleClassConfig,
+            "Featureless structures (egg, promontory): every pixel is one foreground class.",
         )
     ]

@@ -6,6 +6,10 @@ millimetre over fluid. Boundary status comes from active probing (``relative_sti
 the paper's structure-independent index); a passive force-breakthrough perceiver (Coulson
 et al. 2008) is not built yet: the simulated thrust does not yet fall at breakthrough
 (docs/sim-world.md).
+
+The microscope sees the whole promontory patch, so ``patch_centre`` registers it by its
+summit (the prior's ``promontory_apex``), not by the centre of view; the dome's yaw comes
+from the setup's nominal orientation (docs/priors.md).
 """
 
 from __future__ import annotations

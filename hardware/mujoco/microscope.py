@@ -103,8 +103,10 @@ class MicroscopeConfig:
     stereo angle, near the 12-15 deg quoted for stereo microscopes (docs/sim-microscope.md).
 
     The mount looks straight down the robot base's -z onto ``look_at_mm`` (in {R}), tilted
-    by ``tilt_deg`` about the rig's baseline axis; ``look_at_mm=None`` centres the specimen's
-    window site, as an operator does before a procedure.
+    by ``tilt_deg`` about the rig's baseline axis; ``look_at_mm=None`` centres the middle of
+    the specimen's simulated patch (its grid), as an operator centres the specimen before a
+    procedure: the egg's window site, the mouse vault, the whole promontory (whose
+    cochleostomy site is off-centre).
     """
 
     width: int = 1280

@@ -30,6 +30,23 @@ class ContactSettings:
     speed_mm_s: float = 0.2
     travel_speed_mm_s: float = 2.0  # moves clear of the surface
     max_force_n: float = 1.0  # never push harder than this on the specimen
+    # Optional second, fine pass: after the coarse contact, back off ``fine_backoff_steps``
+    # coarse steps and approach again in ``fine_step_mm`` steps. A probe's K_start lies in the
+    # first micrometres past contact (a shell softens after ~0.5 um of indentation, a few um of
+    # commanded travel through the arm), so its contact must be found that finely; the coarse
+    # pass keeps the long travel from the approach offset cheap. None: one pass only.
+    fine_step_mm: float | None = None
+    fine_backoff_steps: float = 2.0
+
+    def __post_init__(self) -> None:
+        if self.step_mm <= 0 or self.speed_mm_s <= 0 or self.travel_speed_mm_s <= 0:
+            raise ValueError("step_mm, speed_mm_s and travel_speed_mm_s must be > 0")
+        if self.fine_step_mm is not None and not 0 < self.fine_step_mm <= self.step_mm:
+            raise ValueError(
+                f"fine_step_mm must lie in (0, step_mm = {self.step_mm}], got {self.fine_step_mm}"
+            )
+        if self.fine_backoff_steps < 1:
+            raise ValueError(f"fine_backoff_steps must be >= 1, got {self.fine_backoff_steps}")
 
 
 @dataclass(frozen=True)
@@ -78,10 +95,41 @@ def approach(
     here = rig.arm.tip().xyz[0]
     rise = here + max(0.0, float((start - here) @ n)) * n
     rig.arm.follow(Points(R, np.vstack([rise, start])), settings.travel_speed_mm_s)
-    travel = 0.0
+    found = _descend(rig, start, n, 0.0, 2.0 * offset_mm, settings.step_mm, settings)
+    if found is not None and settings.fine_step_mm is not None:
+        # Back off clear of the surface, then find the contact again in fine steps.
+        back = max(0.0, found[0] - settings.fine_backoff_steps * settings.step_mm)
+        rig.arm.follow(Points(R, (start - back * n)[None]), settings.speed_mm_s)
+        limit = found[0] + settings.fine_backoff_steps * settings.step_mm
+        found = _descend(rig, start, n, back, limit, settings.fine_step_mm, settings)
+    if found is not None:
+        first_travel, f = found
+        centre = start - first_travel * n
+        return Contact(
+            burr_centre=Points(R, centre[None]),
+            surface_point=Points(R, (centre - burr_radius_mm * n)[None]),
+            travel_mm=first_travel,
+            force_n=f,
+        )
+    raise HardwareFault(f"no contact within {2.0 * offset_mm:.3f} mm of travel")
+
+
+def _descend(
+    rig: Rig,
+    start: FloatArray,
+    n: FloatArray,
+    travel0: float,
+    travel_max: float,
+    step_mm: float,
+    settings: ContactSettings,
+) -> tuple[float, float] | None:
+    """Step along -n from ``start - travel0 n`` until F_n stays above the threshold for
+    ``confirm_s``; returns (travel where it first rose above it, force), or None by
+    ``travel_max``."""
+    travel = travel0
     above_since: float | None = None
-    first_travel = 0.0
-    while travel <= 2.0 * offset_mm:
+    first_travel = travel0
+    while travel <= travel_max + 1e-12:
         f = normal_force(rig, n)
         now = rig.now_s()
         if f > settings.max_force_n:
@@ -90,20 +138,14 @@ def approach(
             if above_since is None:
                 above_since, first_travel = now, travel
             elif now - above_since >= settings.confirm_s:
-                centre = start - first_travel * n
-                return Contact(
-                    burr_centre=Points(R, centre[None]),
-                    surface_point=Points(R, (centre - burr_radius_mm * n)[None]),
-                    travel_mm=first_travel,
-                    force_n=f,
-                )
+                return first_travel, f
             # Dwell at the commanded point (not the measured one, which the load deflects).
             rig.arm.follow(Points(R, (start - travel * n)[None]), settings.speed_mm_s)
             continue
         above_since = None
-        travel += settings.step_mm
+        travel += step_mm
         rig.arm.follow(Points(R, (start - travel * n)[None]), settings.speed_mm_s)
-    raise HardwareFault(f"no contact within {2.0 * offset_mm:.3f} mm of travel")
+    return None
 
 
 def probe(

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+from typing import Any
 
 import numpy as np
 import pytest
@@ -170,6 +171,28 @@ def test_full_cycle_open_perceive_refine_terminate() -> None:
     assert rig.through().mean() >= 0.9
     assert rig.milled.max() <= 0.34 + 0.02 + 0.02 + 1e-9
     assert not rig.spindle.running or states[-1] is MillingState.TERM
+
+
+def test_later_cycles_reprobe_from_the_previous_contact(monkeypatch: pytest.MonkeyPatch) -> None:
+    import biomill_plugins.controllers.state_adaptive as sa
+
+    calls: list[tuple[float, float]] = []  # (offset, nominal z) of every approach
+    real = sa.approach
+
+    def spy(rig: Any, nominal: Points[R], normal: Any, offset: float, *rest: Any) -> Any:
+        calls.append((offset, float(nominal.xyz[0, 2])))
+        return real(rig, nominal, normal, offset, *rest)
+
+    monkeypatch.setattr(sa, "approach", spy)
+    rig = ShellRig(_plan().surface_path.points.xyz, np.full(N, 0.34))
+    cfg = StateAdaptiveConfig(n_probes=8, refine_step_mm=0.02)
+    states = _run(rig, cfg)
+    assert states.count(MillingState.PERC) >= 2
+    first, later = calls[:8], calls[8:]
+    assert later and all(o == cfg.approach_offset_mm for o, _ in first)
+    # Later approaches start just above the contact found before (the surface z = 0).
+    assert all(o == cfg.reprobe_offset_mm for o, _ in later)
+    assert all(abs(z) < 0.01 for _, z in later)
 
 
 def test_high_uncertainty_keeps_refining_even_when_through() -> None:

@@ -91,6 +91,23 @@ def test_contact_is_confirmed_over_an_interval_not_by_a_spike() -> None:
     assert contact.travel_mm == pytest.approx(0.2 + 0.0025, abs=0.0021)
 
 
+def test_fine_pass_finds_the_contact_to_the_fine_step() -> None:
+    # Coarse 10 um steps put the contact up to 10 um past the surface; the fine pass backs
+    # off and finds it again to within its 0.4 um step (plus the threshold's 2.5 um).
+    coarse = ContactSettings(step_mm=0.01, max_force_n=2.0)
+    fine = ContactSettings(step_mm=0.01, max_force_n=2.0, fine_step_mm=0.0004)
+    truth = 0.2 + 0.05 / 20.0  # travel at which the force first exceeds the threshold
+    c_coarse = approach(SpringRig(k=20.0), Points(R, [[0.0, 0.0, 0.0]]), UP, 0.2, 0.5, coarse)
+    c_fine = approach(SpringRig(k=20.0), Points(R, [[0.0, 0.0, 0.0]]), UP, 0.2, 0.5, fine)
+    assert c_coarse.travel_mm - truth > 0.005  # the coarse pass overshoots by most of a step
+    assert 0.0 <= c_fine.travel_mm - truth <= 0.0004 + 1e-9
+
+
+def test_fine_step_must_not_exceed_the_coarse_step() -> None:
+    with pytest.raises(ValueError, match="fine_step_mm"):
+        ContactSettings(step_mm=0.001, fine_step_mm=0.002)
+
+
 def test_probe_records_force_against_displacement_and_backs_off() -> None:
     settings = ContactSettings(step_mm=0.002)
     rig = SpringRig(k=20.0)

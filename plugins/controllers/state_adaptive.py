@@ -69,6 +69,8 @@ class StateAdaptiveConfig:
     probe_depth_mm: float = 0.008  # d_m: ~0.8 N on intact shell through the VS-050-class arm
     probe_step_mm: float = 0.0004
     approach_offset_mm: float = 0.2  # Delta d_c
+    approach_step_mm: float = 0.002  # coarse contact search; the fine one uses probe_step_mm
+    reprobe_offset_mm: float = 0.03  # Delta d_c above a location's previous contact
     contact_threshold_n: float = 0.05
     contact_confirm_s: float = 0.02
     probe_max_force_n: float = 1.0
@@ -86,6 +88,13 @@ class StateAdaptiveConfig:
             raise ValueError(f"gamma_th must lie in (0, 1), got {self.gamma_th}")
         if min(self.feed_mm_s, self.refine_step_mm, self.probe_depth_mm) <= 0:
             raise ValueError("feed_mm_s, refine_step_mm and probe_depth_mm must be > 0")
+        if not 0 < self.probe_step_mm <= self.approach_step_mm:
+            raise ValueError(
+                f"probe_step_mm must lie in (0, approach_step_mm = {self.approach_step_mm}], "
+                f"got {self.probe_step_mm}"
+            )
+        if min(self.approach_offset_mm, self.reprobe_offset_mm) <= 0:
+            raise ValueError("approach_offset_mm and reprobe_offset_mm must be > 0")
 
     @property
     def weights(self) -> UncertaintyWeights:
@@ -93,10 +102,14 @@ class StateAdaptiveConfig:
 
     @property
     def contact(self) -> ContactSettings:
+        # Coarse steps over the approach offset, then the contact again in probe-sized steps:
+        # K_start is measured in the first micrometres past contact.
         return ContactSettings(
             threshold_n=self.contact_threshold_n,
             confirm_s=self.contact_confirm_s,
+            step_mm=self.approach_step_mm,
             max_force_n=self.probe_max_force_n,
+            fine_step_mm=self.probe_step_mm,
         )
 
     @property
@@ -229,19 +242,25 @@ class StateAdaptive(MillingController):
         path = plan.surface_path
         centroid = path.points.xyz.mean(axis=0)
         fresh = []
+        previous = {p.path_index: p for p in ctx.probes}
         for i in probe_indices(len(path), c.n_probes):
             if ctx.gamma_by_index.get(i, 0.0) >= c.gamma_th:
                 continue  # penetrated earlier: keep its Gamma_i, do not probe again
             p, n = path.points.xyz[i], path.normals.uvw[i]
-            inward = centroid - p
-            inward -= (inward @ n) * n
-            inward /= max(float(np.linalg.norm(inward)), 1e-9)
-            # The probe point sits on the remaining structure: the milled depth there is 0.
-            nominal = Points(R, (p + c.probe_inset_mm * inward)[None])
             normal = Directions(R, n[None])
-            contact = approach(
-                rig, nominal, normal, c.approach_offset_mm, plan.burr_radius_mm, c.contact
-            )
+            before = previous.get(i)
+            if before is not None:
+                # The probe point lies clear of the groove, so its surface has not moved since
+                # the last contact there: approach it from just above that contact.
+                nominal, offset = before.location, c.reprobe_offset_mm
+            else:
+                inward = centroid - p
+                inward -= (inward @ n) * n
+                inward /= max(float(np.linalg.norm(inward)), 1e-9)
+                # The probe point sits on the remaining structure: the milled depth there is 0.
+                nominal = Points(R, (p + c.probe_inset_mm * inward)[None])
+                offset = c.approach_offset_mm
+            contact = approach(rig, nominal, normal, offset, plan.burr_radius_mm, c.contact)
             resp = probe(rig, contact, normal, c.probe_depth_mm, i, c.probing)
             rec.curve(f"perception/probe_{i}", resp.displacement_mm.tolist(), resp.force_n.tolist())
             fresh.append(resp)

@@ -142,6 +142,30 @@ def test_thrust_makes_the_cut_shallower_and_grows_with_depth() -> None:
     assert 0.0 < errs[0] < errs[1] < 0.05
 
 
+def test_thrust_falls_once_the_floor_under_the_burr_is_through() -> None:
+    """Deepening a small round opening 0.04 mm per pass through a 0.32 mm shell: the axial
+    thrust grows with the engaged depth, then falls once the burr works over the void of a
+    milled-through floor (only the walls still bear on it)."""
+    wp = Workpiece(flat_truth())
+    th = np.linspace(0.0, 2 * np.pi, 200)
+    thrust = {}
+    for depth in np.arange(0.04, 0.57, 0.04):
+        z = -depth + 0.5
+        f = [
+            wp.mill(
+                np.array([0.5 * np.cos(a), 0.5 * np.sin(a), z]),
+                np.array([0.5 * np.cos(b), 0.5 * np.sin(b), z]),
+                0.5,
+                True,
+            ).force_n[2]
+            for a, b in itertools.pairwise(th)
+        ]
+        thrust[round(depth, 2)] = float(np.median(f))
+    before = [thrust[d] for d in (0.04, 0.12, 0.2, 0.28)]
+    assert all(a < b for a, b in itertools.pairwise(before))  # deeper engagement, more thrust
+    assert thrust[0.44] < 0.3 * thrust[0.28] and thrust[0.56] < 0.1 * thrust[0.28]
+
+
 # ---------------------------------------------------------------- probing
 
 

@@ -26,8 +26,11 @@ def _envelope(
     p1: FloatArray,
     radius: float,
     env: FloatArray,
+    rise: FloatArray,
 ) -> None:
-    """Fill ``env`` (len(y), len(x)) with the capsule's lower envelope, +inf off it."""
+    """Fill ``env`` (len(y), len(x)) with the capsule's lower envelope, +inf off it, and
+    ``rise`` with the height of the touching sphere's centre above it (r n_z of the sphere's
+    surface there; 0 off it)."""
     ux = p1[0] - p0[0]
     uy = p1[1] - p0[1]
     a = p1[2] - p0[2]
@@ -42,9 +45,12 @@ def _envelope(
                 qx = x[i] - p0[0]
                 a_sq = qx * qx + qy * qy
                 if a_sq <= r2:
-                    env[j, i] = zt - math.sqrt(max(r2 - a_sq, 0.0))
+                    h = math.sqrt(max(r2 - a_sq, 0.0))
+                    env[j, i] = zt - h
+                    rise[j, i] = h
                 else:
                     env[j, i] = np.inf
+                    rise[j, i] = 0.0
         return
     inv_len = 1.0 / math.sqrt(c)
     slope = -a * inv_len / math.sqrt(c + a * a)
@@ -63,9 +69,12 @@ def _envelope(
             room -= off * off * c
             # covered up to a 1e-12 r^2 rounding allowance at the rim (as the NumPy form)
             if room >= -1e-12 * r2:
-                env[j, i] = z0 + a * t - math.sqrt(max(room, 0.0))
+                h = math.sqrt(max(room, 0.0))
+                env[j, i] = z0 + a * t - h
+                rise[j, i] = h
             else:
                 env[j, i] = np.inf
+                rise[j, i] = 0.0
 
 
 @numba.njit(cache=True, nogil=True)
@@ -99,22 +108,33 @@ def mill_box(
     inner - (env + lift) over covered cells, -inf if none)."""
     ny, nx = top.shape
     env = np.empty((ny, nx))
-    _envelope(x, y, p0, p1, r_cut, env)
+    rise = np.empty((ny, nx))
+    _envelope(x, y, p0, p1, r_cut, env, rise)
     top_engaged = -np.inf
     env_min = np.inf
+    axial_all = 0.0
+    axial_borne = 0.0
     for j in range(ny):
         for i in range(nx):
             e = env[j, i]
             if e < env_min:
                 env_min = e
             t = top[j, i]
-            if e < t - 1e-12 and t > inner[j, i] and t > top_engaged:
-                top_engaged = t
+            if e < t - 1e-12:
+                # the axial share (n_z) of the cutting pressure on this cell's patch of the
+                # sphere; it is borne only where the sphere's surface lies inside the shell,
+                # not in the void under a milled-through floor
+                axial_all += rise[j, i]
+                if e > inner[j, i]:
+                    axial_borne += rise[j, i]
+                if t > inner[j, i] and t > top_engaged:
+                    top_engaged = t
     lift = 0.0
     if top_engaged > -np.inf:
         # quasi-static equilibrium: the thrust of the engaged depth d0 - lift deflects tool,
-        # structure (and servo) by exactly lift
-        lift = deflection(min(top_engaged - env_min, r_cut), r_cut, beta)
+        # structure (and servo) by exactly lift; it falls by the share no longer borne
+        borne = axial_borne / axial_all if axial_all > 0.0 else 1.0
+        lift = deflection(min(top_engaged - env_min, r_cut), r_cut, beta * borne)
     removed = 0
     height = 0.0
     overcut = -np.inf
@@ -142,7 +162,7 @@ def max_indentation(
 ) -> float:
     """How far the sphere at ``p`` reaches below ``top`` (mm, >= 0)."""
     env = np.empty(top.shape)
-    _envelope(x, y, p, p, radius, env)
+    _envelope(x, y, p, p, radius, env, np.empty(top.shape))
     best = 0.0
     for j in range(top.shape[0]):
         for i in range(top.shape[1]):

@@ -8,7 +8,13 @@ from enum import Enum
 import numpy as np
 
 from biomill_core.arrays import FloatArray
-from biomill_core.values import BoundaryEstimate, MillingPlan, ProbeResponse, Uncertainty, Wrench
+from biomill_core.values import (
+    BoundaryEstimate,
+    MillingPlan,
+    MillingSample,
+    ProbeResponse,
+    Uncertainty,
+)
 
 
 class MillingState(Enum):
@@ -34,7 +40,8 @@ class ControlContext:
     ``refinement_target_mm`` the smoothed, clamped profile that refinement l mills towards.
     ``gamma_by_index`` keeps the latest Gamma_i of each probe location (path index), so
     penetrated locations keep theirs when they are no longer probed. ``layer`` is the next
-    open-loop layer j. ``probes`` and ``milling_wrenches`` are the evidence gathered so far.
+    open-loop layer j. ``probes`` and ``milling`` (F/T samples taken while milling, for
+    passive perceivers) are the evidence gathered so far; ``passes`` counts milling passes.
     """
 
     plan: MillingPlan
@@ -46,7 +53,8 @@ class ControlContext:
     gamma_by_index: dict[int, float] = field(default_factory=dict)
     layer: int = 0
     probes: list[ProbeResponse] = field(default_factory=list)
-    milling_wrenches: list[Wrench] = field(default_factory=list)
+    milling: list[MillingSample] = field(default_factory=list)
+    passes: int = 0
     boundary: BoundaryEstimate | None = None
     uncertainty: Uncertainty | None = None
     refinement_iterations: int = 0

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Mapping, Sequence
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
@@ -25,6 +25,7 @@ from biomill_core.values import (
     LabelMask,
     LabelScheme,
     MillingPlan,
+    MillingSample,
     ProbeResponse,
     RegistrationResult,
     StereoCalibration,
@@ -236,13 +237,19 @@ class TrajectoryOptimiser(Component, ABC):
 
 
 class BoundaryPerceiver(Component, ABC):
-    """Local and global boundary status from probing (active) or milling forces (passive)."""
+    """Local and global boundary status from probing (active) or milling forces (passive).
+
+    ``needs_probes``: False for a passive perceiver; a controller then does not probe and
+    passes only the milling samples, and ``path_indices`` of the estimate name the path
+    points whose samples it judged."""
+
+    needs_probes: ClassVar[bool] = True
 
     @abstractmethod
     def estimate(
-        self, probes: Sequence[ProbeResponse], milling: Sequence[Wrench]
+        self, probes: Sequence[ProbeResponse], milling: Sequence[MillingSample]
     ) -> BoundaryEstimate:
-        """Gamma_i per probe, Gamma_trans and sigma_b."""
+        """Gamma_i per location, Gamma_trans and sigma_b."""
 
 
 class MillingController(Component, ABC):

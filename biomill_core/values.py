@@ -384,6 +384,21 @@ class ProbeResponse:
 
 
 @dataclass(frozen=True)
+class MillingSample:
+    """The F/T reading taken while the spinning burr passed milling-path point
+    ``path_index`` in milling pass ``pass_index`` (0, 1, ... in the order milled): the
+    evidence of passive boundary perception."""
+
+    path_index: int
+    pass_index: int
+    wrench: Wrench
+
+    def __post_init__(self) -> None:
+        if self.path_index < 0 or self.pass_index < 0:
+            raise InputError("MillingSample: path_index and pass_index must be >= 0")
+
+
+@dataclass(frozen=True)
 class BoundaryEstimate:
     """Gamma_i (N_p,) in [0, 1] per probe, Gamma_trans (eq. gammatrans) and sigma_b (eq. sigmab).
 

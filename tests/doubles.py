@@ -48,6 +48,7 @@ from biomill_core.values import (
     Landmarks,
     MillingPath,
     MillingPlan,
+    MillingSample,
     ProbeResponse,
     RegistrationResult,
     StereoCalibration,
@@ -282,7 +283,7 @@ class FakePerceiver(BoundaryPerceiver):
         self.config = config
 
     def estimate(
-        self, probes: Sequence[ProbeResponse], milling: Sequence[Wrench]
+        self, probes: Sequence[ProbeResponse], milling: Sequence[MillingSample]
     ) -> BoundaryEstimate:
         return BoundaryEstimate(np.ones(1), 1.0, 0.0, np.zeros(1))
 

@@ -25,7 +25,13 @@ import numpy as np
 from biomill_core.component import ComponentSpec, NoConfig
 from biomill_core.hookspecs import hookimpl
 from biomill_core.interfaces import BoundaryPerceiver, Task
-from biomill_core.values import Anatomy, BoundaryEstimate, ProbeResponse, TaskConstraint, Wrench
+from biomill_core.values import (
+    Anatomy,
+    BoundaryEstimate,
+    MillingSample,
+    ProbeResponse,
+    TaskConstraint,
+)
 
 
 @dataclass(frozen=True)
@@ -53,7 +59,7 @@ class PeakForce(BoundaryPerceiver):
         self.config = config
 
     def estimate(
-        self, probes: Sequence[ProbeResponse], milling: Sequence[Wrench]
+        self, probes: Sequence[ProbeResponse], milling: Sequence[MillingSample]
     ) -> BoundaryEstimate:
         g = np.array([float(p.force_n.max() < 0.1) for p in probes])
         idx = np.array([p.path_index for p in probes])

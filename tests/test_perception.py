@@ -5,10 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from biomill_core.errors import HardwareFault
+from biomill_core.errors import HardwareFault, InputError
 from biomill_core.frames import R, Tool
 from biomill_core.geometry import Directions, Points, Transform
-from biomill_core.values import ProbeResponse, Wrench
+from biomill_core.values import MillingSample, ProbeResponse, Wrench
+from biomill_plugins.perception.breakthrough import ForceBreakthrough, ForceBreakthroughConfig
 from biomill_plugins.perception.stiffness import (
     AbsoluteConfig,
     AbsoluteStiffnessVote,
@@ -132,3 +133,44 @@ def test_approach_refuses_a_spinning_burr_and_missing_surface() -> None:
 def test_pose_is_used_for_the_force_direction() -> None:
     pose = SpringRig().arm.pose()
     assert isinstance(pose, Transform) and pose.source is Tool
+
+
+# ---------------------------------------------------------------- passive: force breakthrough
+
+
+def _samples(thrust: dict[int, list[float]]) -> list[MillingSample]:
+    """Thrust (N) by path point over passes -> samples; pressing reads -f_z in {Tool}."""
+    return [
+        MillingSample(i, k, Wrench(np.array([0.0, 0.0, -f]), np.zeros(3), float(k)))
+        for i, fs in thrust.items()
+        for k, f in enumerate(fs)
+    ]
+
+
+def test_force_breakthrough_by_hand() -> None:
+    perc = ForceBreakthrough(ForceBreakthroughConfig(drop_full=0.2, sigma_f=0.0))
+    assert not perc.needs_probes
+    est = perc.estimate(
+        [],
+        _samples(
+            {
+                3: [1.0, 1.5, 2.0],  # still growing: intact
+                7: [1.0, 2.0, 1.8],  # 10 % below its peak: half a breakthrough
+                9: [1.0, 2.0, 0.5],  # 75 % below: through
+                12: [0.01, 0.02],  # never engaged: no evidence
+                15: [1.2],  # one pass: no evidence
+            }
+        ),
+    )
+    assert est.path_indices.tolist() == [3, 7, 9, 12, 15]
+    np.testing.assert_allclose(est.gamma_i, [0.0, 0.5, 1.0, 0.0, 0.0])
+    assert est.gamma_trans == pytest.approx(0.3)
+    spread = np.sum((est.gamma_i - 0.3) ** 2) / 4
+    assert est.sigma_b == pytest.approx(np.sqrt(spread))
+
+
+def test_force_breakthrough_needs_milling_samples() -> None:
+    with pytest.raises(InputError, match="while milling"):
+        ForceBreakthrough(ForceBreakthroughConfig()).estimate([], [])
+    with pytest.raises(ValueError, match="drop_full"):
+        ForceBreakthroughConfig(drop_full=0.0)

@@ -11,7 +11,7 @@ from biomill_core.errors import PluginError, UsageError
 from biomill_core.hookspecs import hookimpl
 from biomill_core.interfaces import BoundaryPerceiver, MillingController, Registrar
 from biomill_core.registry import Registry
-from biomill_core.values import BoundaryEstimate, ProbeResponse, Wrench
+from biomill_core.values import BoundaryEstimate, MillingSample, ProbeResponse, Wrench
 
 from doubles import DoublesPlugin, FakePerceiver, ScriptedController
 
@@ -112,5 +112,7 @@ def test_builtin_entry_points_load_with_their_distribution() -> None:
 
 def test_estimate_signature_is_what_doubles_use() -> None:
     # Guards the interface itself: the doubles' signature is the contract's.
-    est = FakePerceiver(NoConfig()).estimate([], [Wrench([0, 0, 1.0], [0, 0, 0], 0.0)])
+    est = FakePerceiver(NoConfig()).estimate(
+        [], [MillingSample(0, 0, Wrench([0, 0, 1.0], [0, 0, 0], 0.0))]
+    )
     assert est.gamma_trans == 1.0

@@ -44,6 +44,7 @@ from biomill_core.values import (
     BoundaryEstimate,
     DepthProfile,
     MillingPlan,
+    MillingSample,
     Uncertainty,
     UncertaintyWeights,
 )
@@ -268,7 +269,7 @@ class StateAdaptive(MillingController):
         # Penetrated locations keep their last response (and so their Gamma_i); the
         # perceiver aggregates over every location in its own way (mean, or a strict vote).
         latest = {p.path_index: p for p in ctx.probes}
-        est = perceiver.estimate([latest[i] for i in sorted(latest)], ctx.milling_wrenches)
+        est = perceiver.estimate([latest[i] for i in sorted(latest)], ctx.milling)
         for i, g in zip(est.path_indices.tolist(), est.gamma_i.tolist(), strict=True):
             ctx.gamma_by_index[i] = g
         ctx.boundary = est
@@ -332,7 +333,9 @@ class StateAdaptive(MillingController):
 
     def _check_force(self, ctx: ControlContext, rig: Rig) -> None:
         w = rig.force_torque.read()  # raises HardwareFault on a gap or a NaN
-        ctx.milling_wrenches.append(w)
+        last = len(ctx.plan.surface_path) - 1
+        ctx.milling.append(MillingSample(last, ctx.passes, w))
+        ctx.passes += 1
         f = float(np.linalg.norm(w.force_n))
         if f > self.config.max_milling_force_n:
             raise HardwareFault(

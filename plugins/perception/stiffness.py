@@ -23,7 +23,7 @@ from biomill_core.component import ComponentSpec
 from biomill_core.errors import InputError
 from biomill_core.hookspecs import hookimpl
 from biomill_core.interfaces import BoundaryPerceiver
-from biomill_core.values import BoundaryEstimate, ProbeResponse, Wrench
+from biomill_core.values import BoundaryEstimate, MillingSample, ProbeResponse
 
 
 def slope(d: FloatArray, f: FloatArray) -> float:
@@ -82,7 +82,7 @@ class RelativeStiffness(BoundaryPerceiver):
         return float(np.clip(1.0 - k_end / k_start, 0.0, 1.0))
 
     def estimate(
-        self, probes: Sequence[ProbeResponse], milling: Sequence[Wrench]
+        self, probes: Sequence[ProbeResponse], milling: Sequence[MillingSample]
     ) -> BoundaryEstimate:
         idx = _indices(probes)
         g = np.array([self.gamma(p) for p in probes])
@@ -108,7 +108,7 @@ class AbsoluteStiffnessVote(BoundaryPerceiver):
         self.config = config
 
     def estimate(
-        self, probes: Sequence[ProbeResponse], milling: Sequence[Wrench]
+        self, probes: Sequence[ProbeResponse], milling: Sequence[MillingSample]
     ) -> BoundaryEstimate:
         idx = _indices(probes)
         k_end = np.array([start_end_stiffness(p, self.config.window)[1] for p in probes])

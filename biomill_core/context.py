@@ -58,6 +58,7 @@ class ControlContext:
     boundary: BoundaryEstimate | None = None
     uncertainty: Uncertainty | None = None
     refinement_iterations: int = 0
+    surface_offset_mm: FloatArray | None = None  # measured minus planned surface, per path point
     states: list[MillingState] = field(default_factory=list)
     fault: str | None = None
 

@@ -25,6 +25,7 @@ from biomill_plugins.controllers.state_adaptive import (
     g4,
     refinement_target,
     segment_of,
+    surface_offsets,
 )
 from biomill_plugins.perception.stiffness import RelativeConfig, RelativeStiffness
 from biomill_plugins.recorders import NullRecorder
@@ -119,9 +120,10 @@ class ShellRig(FakeRig):
         return Wrench(rot.T @ np.array([0.0, 0.0, f]), np.zeros(3), self.t)
 
 
-def _plan(thickness_prior: float = 0.30) -> MillingPlan:
+def _plan(thickness_prior: float = 0.30, surface_error_mm: float = 0.0) -> MillingPlan:
     a = np.linspace(0, 2 * np.pi, N, endpoint=False)
-    p = np.c_[2.0 * np.cos(a), 2.0 * np.sin(a), np.zeros(N)]
+    # The planned surface may lie off the true one (z = 0) by a wave along the contour.
+    p = np.c_[2.0 * np.cos(a), 2.0 * np.sin(a), surface_error_mm * np.cos(3 * a)]
     n = np.tile([0.0, 0.0, 1.0], (N, 1))
     path = MillingPath(Points(R, p), Directions(R, n), closed=True)
     d_p = np.full(N, thickness_prior)
@@ -142,11 +144,13 @@ def _plan(thickness_prior: float = 0.30) -> MillingPlan:
     )
 
 
-def _run(rig: ShellRig, cfg: StateAdaptiveConfig, max_steps: int = 200) -> list[MillingState]:
+def _run(
+    rig: ShellRig, cfg: StateAdaptiveConfig, max_steps: int = 200, plan: MillingPlan | None = None
+) -> list[MillingState]:
     # The double's knee is at 0.01 mm: probe past it, in steps that resolve it.
     cfg = dataclasses.replace(cfg, probe_depth_mm=0.03, probe_step_mm=0.002)
     ctl = StateAdaptive(cfg)
-    ctx = ctl.start(_plan())
+    ctx = ctl.start(plan if plan is not None else _plan())
     perceiver = RelativeStiffness(RelativeConfig())
     while not ctx.state.terminal and ctx.k < max_steps:
         ctl.step(ctx, rig, perceiver, NullRecorder(NoConfig()))
@@ -193,6 +197,44 @@ def test_later_cycles_reprobe_from_the_previous_contact(monkeypatch: pytest.Monk
     # Later approaches start just above the contact found before (the surface z = 0).
     assert all(o == cfg.reprobe_offset_mm for o, _ in later)
     assert all(abs(z) < 0.01 for _, z in later)
+
+
+def test_surface_offsets_recover_the_planned_surface_error() -> None:
+    # True surface: a smooth cap z = -(x^2 + y^2) / 40 + 0.01 x. The plan's path (r = 3) sits
+    # off it by a wave e(theta); contacts lie on the true surface at r = 2.2.
+    a = np.linspace(0, 2 * np.pi, 160, endpoint=False)
+
+    def true_z(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        out: np.ndarray = -(x * x + y * y) / 40 + 0.01 * x
+        return out
+
+    x, y = 3 * np.cos(a), 3 * np.sin(a)
+    e = 0.03 * np.cos(3 * a) + 0.01 * np.sin(7 * a)
+    pts = np.c_[x, y, true_z(x, y) + e]
+    nrm = np.c_[x / 20 - 0.01, y / 20, np.ones_like(x)]
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    idx = list(range(0, 160, 10))
+    cx, cy = 2.2 * np.cos(a[idx]), 2.2 * np.sin(a[idx])
+    contacts = np.c_[cx, cy, true_z(cx, cy)]
+    off = surface_offsets(pts, nrm, idx, contacts, closed=True, window=9)
+    # The measured-minus-planned surface is -e; a wave the quadric cannot hold is recovered.
+    assert np.max(np.abs(off + e)) < 0.004
+    assert np.max(np.abs(off + e)) < 0.2 * np.max(np.abs(e))
+
+
+def test_refinement_mills_relative_to_the_measured_surface() -> None:
+    spread = {}
+    for on in (False, True):
+        plan = _plan(surface_error_mm=0.03)
+        rig = ShellRig(plan.surface_path.points.xyz, np.full(N, 0.34))
+        cfg = StateAdaptiveConfig(n_probes=8, refine_step_mm=0.02, surface_correction=on)
+        states = _run(rig, cfg, plan=plan)
+        assert MillingState.REFI in states
+        spread[on] = float(np.ptp(rig.milled))
+    # Open loop leaves the groove up to 0.06 mm uneven below the true surface; refinement
+    # referred to the planned surface keeps much of that, referred to the contacts levels it.
+    assert spread[False] > 0.02
+    assert spread[True] < 0.2 * spread[False]
 
 
 def test_high_uncertainty_keeps_refining_even_when_through() -> None:

@@ -20,7 +20,13 @@ Uncertainty (normalised to [0, 1]; U_k = w_g sigma_g + w_d sigma_d + w_b sigma_b
 - sigma_b from eq. sigmab, absent (and omitted from U_k) until the first perception.
 Delta d_p(U_k) = Delta d_p^0 + margin_gain * U_k grows with U_k.
 
-Safety: depth never exceeds D_P + ``max_over_prior_mm`` anywhere; the refinement that would
+Our extensions (not in the paper, docs/method.md; config switches): ``surface_correction``
+refers d_k, from the first perception on, to the surface the probes' contacts measured
+(``surface_offsets``) instead of the reconstructed one; ``spark_out_passes`` repeats each
+refinement pass at the same target to take off what the arm's deflection under thrust left.
+
+Safety: depth never exceeds D_P + ``max_over_prior_mm`` anywhere (below the measured and the
+planned surface alike); the refinement that would
 is refused and the run ends in S_term with the fault recorded (the run loop then retracts).
 """
 
@@ -64,7 +70,9 @@ class StateAdaptiveConfig:
     margin_gain_mm: float = 0.1  # Delta d_p(U) = Delta d_p^0 + gain * U
     gamma_th: float = 0.534  # scripts/calibrate_perception.py, seeds 1000-1007 (docs/method.md)
     u_term: float = 0.35
-    refine_step_mm: float = 0.04  # Delta d_r
+    # Delta d_r. Provisional: 0.02 with one spark-out beat 0.04 without on egg 3000 (max overcut
+    # 48 vs 80 um, docs/method.md); scripts/calibrate_controller.py is to fix it (not yet run).
+    refine_step_mm: float = 0.02
     n_probes: int = 8  # N_p
     probe_inset_mm: float = 0.8  # shift inward from the path, clear of the groove
     probe_depth_mm: float = 0.008  # d_m: ~0.8 N on intact shell through the VS-050-class arm
@@ -79,6 +87,13 @@ class StateAdaptiveConfig:
     max_over_prior_mm: float = 0.15
     max_refinements: int = 30
     max_milling_force_n: float = 5.0  # beyond this the burr is jammed or off the plan
+    # Our extension (docs/method.md): refer refinement depths to the surface the first
+    # perception's contacts measured, not to the reconstructed one.
+    surface_correction: bool = True
+    surface_slope_weight: float = 1.0  # weight of the path normals in the local quadric fit
+    max_surface_offset_mm: float = 0.1  # a larger measured offset is clipped (bad contact)
+    surface_smoothing_points: int = 25  # Hanning window over the contacts' interpolated offsets
+    spark_out_passes: int = 1  # repeats of each refinement pass at the same target
 
     def __post_init__(self) -> None:
         if self.n_probes < 2:
@@ -96,6 +111,15 @@ class StateAdaptiveConfig:
             )
         if min(self.approach_offset_mm, self.reprobe_offset_mm) <= 0:
             raise ValueError("approach_offset_mm and reprobe_offset_mm must be > 0")
+        if self.surface_smoothing_points < 1 or self.surface_smoothing_points % 2 == 0:
+            raise ValueError(
+                "surface_smoothing_points must be odd and >= 1, "
+                f"got {self.surface_smoothing_points}"
+            )
+        if self.spark_out_passes < 0:
+            raise ValueError(f"spark_out_passes must be >= 0, got {self.spark_out_passes}")
+        if self.surface_slope_weight < 0 or self.max_surface_offset_mm <= 0:
+            raise ValueError("surface_slope_weight must be >= 0 and max_surface_offset_mm > 0")
 
     @property
     def weights(self) -> UncertaintyWeights:
@@ -172,6 +196,71 @@ def refinement_target(
     smooth = convolve1d(raw, w / w.sum(), mode="wrap" if closed else "nearest")
     target: FloatArray = np.where(penetrated, start, np.maximum(smooth, start))
     return target
+
+
+def surface_offsets(
+    points: FloatArray,
+    normals: FloatArray,
+    probe_idx: list[int],
+    contacts: FloatArray,
+    closed: bool,
+    window: int,
+    slope_weight: float = 1.0,
+) -> FloatArray:
+    """Measured-minus-planned surface height at every path point (mm, along the mean normal).
+
+    A quadric z = f(x, y) in the window's frame is fitted to the planned path's heights and
+    slopes (from its normals). The planned path's residual r(p) = p - f(p) is reconstruction
+    error where the specimen is smooth; the contacts s_k show how far the real surface lies
+    off the quadric, t_k = s_k - f(s_k). t is interpolated along the path (periodically when
+    closed) and Hanning-smoothed (``window`` points), and the offset is t(p) - r(p).
+    """
+    if len(probe_idx) != len(contacts) or len(probe_idx) < 2:
+        raise InputError("surface_offsets: one contact per probe index, at least 2")
+    centre = points.mean(axis=0)
+    nbar = normals.mean(axis=0)
+    nbar /= float(np.linalg.norm(nbar))
+    helper = np.array([1.0, 0.0, 0.0]) if abs(nbar[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    ex = np.cross(nbar, helper)
+    ex /= float(np.linalg.norm(ex))
+    ey = np.cross(nbar, ex)
+    basis = np.stack([ex, ey, nbar], axis=1)
+    local = (points - centre) @ basis
+    nl = normals @ basis
+    x, y, z = local.T
+    one, zero = np.ones_like(x), np.zeros_like(x)
+    w = slope_weight
+    a = np.vstack(
+        [
+            np.column_stack([x * x, x * y, y * y, x, y, one]),
+            w * np.column_stack([2 * x, y, zero, one, zero, zero]),
+            w * np.column_stack([zero, x, 2 * y, zero, one, zero]),
+        ]
+    )
+    b = np.concatenate([z, -w * nl[:, 0] / nl[:, 2], -w * nl[:, 1] / nl[:, 2]])
+    q = np.linalg.lstsq(a, b, rcond=None)[0]
+
+    def off_quadric(xyz: FloatArray) -> FloatArray:
+        u, v = xyz[:, 0], xyz[:, 1]
+        fit = q[0] * u * u + q[1] * u * v + q[2] * v * v + q[3] * u + q[4] * v + q[5]
+        out: FloatArray = xyz[:, 2] - fit
+        return out
+
+    t = off_quadric((contacts - centre) @ basis)
+    n_path = len(points)
+    order = np.argsort(probe_idx)
+    idx = np.asarray(probe_idx, dtype=float)[order]
+    val = t[order]
+    grid = np.arange(n_path, dtype=float)
+    wnd = np.hanning(window + 2)[1:-1]
+    wnd /= wnd.sum()
+    if closed:
+        prof = np.interp(grid, np.r_[idx - n_path, idx, idx + n_path], np.r_[val, val, val])
+        smooth: FloatArray = convolve1d(prof, wnd, mode="wrap")
+    else:
+        smooth = convolve1d(np.interp(grid, idx, val), wnd, mode="nearest")
+    offset: FloatArray = smooth - off_quadric(local)
+    return offset
 
 
 def uncertainty(
@@ -266,6 +355,23 @@ class StateAdaptive(MillingController):
             rec.curve(f"perception/probe_{i}", resp.displacement_mm.tolist(), resp.force_n.tolist())
             fresh.append(resp)
         ctx.probes.extend(fresh)
+        if c.surface_correction and ctx.surface_offset_mm is None:
+            # The first perception touches every location while its surface is intact.
+            off = surface_offsets(
+                path.points.xyz,
+                path.normals.uvw,
+                [p.path_index for p in fresh],
+                np.array([p.location.xyz[0] for p in fresh]),
+                path.closed,
+                c.surface_smoothing_points,
+                c.surface_slope_weight,
+            )
+            ctx.surface_offset_mm = np.clip(off, -c.max_surface_offset_mm, c.max_surface_offset_mm)
+            rec.curve(
+                "perception/surface_offset_mm",
+                list(range(len(off))),
+                ctx.surface_offset_mm.tolist(),
+            )
         # Penetrated locations keep their last response (and so their Gamma_i); the
         # perceiver aggregates over every location in its own way (mean, or a strict vote).
         latest = {p.path_index: p for p in ctx.probes}
@@ -296,7 +402,9 @@ class StateAdaptive(MillingController):
             start, gamma_point, c.gamma_th, c.refine_step_mm, c.hanning_points, path.closed
         )
         limit = plan.thickness.depths_mm + c.max_over_prior_mm
-        if np.any(target > limit + 1e-9):
+        # The limit holds below the measured surface and below the planned one alike.
+        offset = ctx.surface_offset_mm if ctx.surface_offset_mm is not None else 0.0
+        if np.any(np.maximum(target, target - offset) > limit + 1e-9):
             ctx.fault = (
                 f"refinement would exceed D_P + {c.max_over_prior_mm} mm without termination "
                 "evidence; stopped"
@@ -313,17 +421,24 @@ class StateAdaptive(MillingController):
         c, plan = self.config, ctx.plan
         assert ctx.refinement_start_mm is not None and ctx.refinement_target_mm is not None
         target = ctx.refinement_target_mm
-        centres = plan.burr_centres(DepthProfile(target)).xyz
+        # d_k is the depth below the measured surface: where it lies above the planned one
+        # (offset > 0) the burr goes that much less deep in the plan's terms.
+        offset = ctx.surface_offset_mm if ctx.surface_offset_mm is not None else 0.0
+        centres = plan.burr_centres(DepthProfile(target - offset)).xyz
         loop = np.r_[np.arange(len(centres)), 0] if plan.surface_path.closed else None
         rig.spindle.set_running(True)
         # Enter from above the first point, mill the loop, leave upwards: no plunge mid-groove.
         n0 = plan.surface_path.normals.uvw[0]
         above = centres[0] + (plan.burr_radius_mm + plan.safety_mm) * n0
         path = centres[loop] if loop is not None else centres
-        rig.arm.follow(
-            Points(R, np.vstack([above, path, path[-1] + (above - centres[0])])), c.feed_mm_s
-        )
-        self._check_force(ctx, rig)
+        # Spark-out passes repeat the same target: the thrust deflects the compliant arm by
+        # ~10-30 um on a full pass, and the repeat, engaging only what was left, deflects far
+        # less (docs/method.md).
+        for _ in range(1 + c.spark_out_passes):
+            rig.arm.follow(
+                Points(R, np.vstack([above, path, path[-1] + (above - centres[0])])), c.feed_mm_s
+            )
+            self._check_force(ctx, rig)
         ctx.depth_mm = np.maximum(ctx.depth_mm, target)
         ctx.uncertainty = uncertainty(c, plan, ctx.depth_mm, ctx.boundary)
         reached = g4(ctx.depth_mm, ctx.refinement_start_mm, c.refine_step_mm)

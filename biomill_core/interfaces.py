@@ -6,6 +6,7 @@ registration -> calibration -> trajectory -> controller <-> backend, with a reco
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any, ClassVar
@@ -58,8 +59,11 @@ class Arm(ABC):
         axis, out of the tool), so a wrench in {Tool} can be expressed in {R}."""
 
     @abstractmethod
-    def follow(self, path: Points[R], speed_mm_s: float) -> None:
-        """Move the burr centre through ``path`` in order at ``speed_mm_s``; blocks until done."""
+    def follow(self, path: Points[R], speed_mm_s: float, max_force_n: float = math.inf) -> None:
+        """Move the burr centre through ``path`` in order at ``speed_mm_s``; blocks until done.
+
+        A guarded move: where the F/T force on the tool first exceeds ``max_force_n`` the arm
+        stops there and raises ``HardwareFault``."""
 
     @abstractmethod
     def retract(self) -> None:
@@ -73,6 +77,11 @@ class ForceTorqueSensor(ABC):
     @abstractmethod
     def read(self) -> Wrench:
         """The latest reading; raises ``HardwareFault`` on a gap or a NaN in the stream."""
+
+    @abstractmethod
+    def stream(self, since_s: float) -> list[Wrench]:
+        """The readings taken after ``since_s`` (rig time), oldest first, as the sensor's
+        driver buffers them (one per control period); raises ``HardwareFault`` on a NaN."""
 
 
 class StereoCamera(ABC):

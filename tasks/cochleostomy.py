@@ -2,10 +2,9 @@
 
 The opening is centred on the prior's ``cochleostomy_site`` (inferior of the round window),
 with u pointing from the round window towards the site. The bone there is a few tenths of a
-millimetre over fluid. Boundary status comes from active probing (``relative_stiffness``,
-the paper's structure-independent index); a passive force-breakthrough perceiver (Coulson
-et al. 2008) is not built yet: the simulated thrust does not yet fall at breakthrough
-(docs/sim-world.md).
+millimetre over fluid, so breakthrough is sensed passively from the milling thrust
+(``force_breakthrough``, Coulson et al. 2008); ``relative_stiffness`` (active probing) is the
+alternative.
 
 The microscope sees the whole promontory patch, so ``patch_centre`` registers it by its
 summit (the prior's ``promontory_apex``), not by the centre of view; the dome's yaw comes
@@ -60,7 +59,7 @@ class Cochleostomy(Task):
             "detector": "classical_tip",
             "calibrator": "hybrid",
             "trajectory": "open_loop_spline",
-            "perceiver": "relative_stiffness",
+            "perceiver": "force_breakthrough",
             "controller": "state_adaptive",
         }
 

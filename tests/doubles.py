@@ -5,6 +5,7 @@ They live in tests/ only; nothing here is registered as a plugin of the installe
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -76,7 +77,7 @@ class FakeArm(Arm):
             Tool, R, np.diag([1.0, -1.0, -1.0, 1.0]) + np.c_[np.zeros((4, 3)), [*self._tip, 0.0]]
         )
 
-    def follow(self, path: Points[R], speed_mm_s: float) -> None:
+    def follow(self, path: Points[R], speed_mm_s: float, max_force_n: float = math.inf) -> None:
         EVENTS.append(f"follow {len(path)}")
         self._tip = path.xyz[-1].copy()
 
@@ -87,6 +88,9 @@ class FakeArm(Arm):
 class FakeFT(ForceTorqueSensor):
     def read(self) -> Wrench:
         return Wrench(np.zeros(3), np.zeros(3), 0.0)
+
+    def stream(self, since_s: float) -> list[Wrench]:
+        return [self.read()]
 
 
 class FakeCamera(StereoCamera):

@@ -90,7 +90,7 @@ class ShellRig(FakeRig):
         self._arm._tip = np.array([0.0, 0.0, 5.0])
         arm_follow = self._arm.follow
 
-        def follow(p: Points[R], speed: float) -> None:
+        def follow(p: Points[R], speed: float, max_force_n: float = np.inf) -> None:
             d = float(np.linalg.norm(p.xyz[-1] - self._arm._tip))
             arm_follow(p, speed)
             self.t += max(d / speed, 0.002)
@@ -99,6 +99,9 @@ class ShellRig(FakeRig):
                     np.linalg.norm(p.xyz[:, None, :2] - self.path[None, :, :2], axis=2), axis=1
                 )
                 np.maximum.at(self.milled, i, -(p.xyz[:, 2] - R_D))
+                f = float(np.linalg.norm(self._ft.read().force_n))
+                if f > max_force_n:  # the rig's guarded move
+                    raise HardwareFault(f"guarded move: force {f:.2f} N over the limit")
 
         self._arm.follow = follow  # type: ignore[method-assign]
         self._ft.read = self._read  # type: ignore[method-assign]

@@ -64,7 +64,7 @@ class SpringRig(FakeRig):
         self._arm._tip = np.array([0.0, 0.0, 5.0])
         original = self._arm.follow
 
-        def follow(path: Points[R], speed: float) -> None:
+        def follow(path: Points[R], speed: float, max_force_n: float = np.inf) -> None:
             d = float(np.linalg.norm(path.xyz[-1] - self._arm._tip))
             original(path, speed)
             self.t += max(d / speed, 0.002)

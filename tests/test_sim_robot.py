@@ -151,6 +151,35 @@ def test_ft_sensor_reads_a_known_applied_wrench(egg: SpecimenTruth) -> None:
     rig.close()
 
 
+def test_ft_stream_and_guarded_move(egg: SpecimenTruth) -> None:
+    """The driver's buffer holds one reading per control period, converted as ``read`` is;
+    a guarded move stops at the first reading over its limit and raises."""
+    from biomill_core.errors import HardwareFault
+
+    f_spec = np.array([0.0, 0.0, 1.0])
+    g = egg.grid
+    x, y = g.axes()
+    site = np.array([x[g.nx // 2], y[g.ny // 2], egg.outer_z_mm[g.ny // 2, g.nx // 2] + 0.3])
+    far = egg.pose.apply(Points(Specimen, site[None]))
+    rig = MujocoRig(MujocoConfig(), egg, 5, material=ConstantForce(f_spec), microscope=False)
+    rig.arm.follow(far, 2.0)
+    t0 = rig.now_s()
+    rig.arm.follow(Points(R, far.xyz + np.array([[1.0, 0.0, 0.0]])), 2.0)  # 0.5 s + settle
+    got = rig.force_torque.stream(t0)
+    times = np.array([w.time_s for w in got])
+    assert len(got) == round((rig.now_s() - t0) / 0.01) and np.all(np.diff(times) > 0)
+    assert times[0] > t0 and times[-1] == pytest.approx(rig.now_s())
+    now = rig.force_torque.read()  # the same raw reading as the last buffered one
+    assert now.time_s == got[-1].time_s
+    assert np.max(np.abs(now.force_n - got[-1].force_n)) < 10 * FT_NOISE_N  # noise only
+    assert np.max(np.abs(now.torque_nmm - got[-1].torque_nmm)) < 0.2
+    assert np.linalg.norm(got[-1].force_n) == pytest.approx(1.0, abs=0.1)
+    with pytest.raises(HardwareFault, match="guarded move"):
+        rig.arm.follow(far, 2.0, max_force_n=0.5)  # 1 N on the tool from the first period
+    assert float(np.linalg.norm(rig.arm.tip().xyz[0] - far.xyz[0])) > 0.9  # it stopped
+    rig.close()
+
+
 def test_ft_nan_is_a_hardware_fault(egg: SpecimenTruth) -> None:
     from biomill_core.errors import HardwareFault
 

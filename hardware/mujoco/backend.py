@@ -68,6 +68,8 @@ from biomill_hardware.specimens import make_specimen
 from biomill_hardware.specimens.truth import SpecimenTruth
 
 SPECIMENS = ("egg", "mouse", "cochlea")
+FT_BUFFER = 1 << 16
+"""Readings the F/T driver keeps: 65536 control periods (~11 min at 100 Hz)."""
 
 
 @dataclass(frozen=True)
@@ -173,6 +175,13 @@ class _Engine:
         self.compliance_mm_n: FloatArray = 1000.0 * jac @ np.diag(1.0 / self.servo.kp) @ jac.T
         self.last_wrench: Wrench | None = None
         self.last_wrench_time = -1.0
+        # The F/T driver's buffer: time and raw reading of every control period (a ring).
+        self.ft_buf = np.zeros((FT_BUFFER, 7))
+        self.ft_count = 0
+        # the F/T site relative to the burr centre, in the tool's axes (a rigid offset)
+        self.site_in_tool = self.data.site_xmat[self.burr].reshape(3, 3).T @ (
+            self.data.site_xpos[self.ft_site] - self.data.site_xpos[self.burr]
+        )
 
     # ------------------------------------------------------------ geometry
     def burr_mm(self) -> FloatArray:
@@ -232,9 +241,14 @@ class _Engine:
         self._apply_force()
         self.servo.run(self.nstep)
         self._interact(p0, self.burr_mm())
+        row = self.ft_buf[self.ft_count % FT_BUFFER]
+        row[0] = self.data.time
+        row[1:] = self._raw_ft()
+        self.ft_count += 1
 
-    def track(self, knots_mm: FloatArray, speed_mm_s: float) -> None:
-        """Move the burr through ``knots_mm`` (K, 3) in {R} at ``speed_mm_s``."""
+    def track(self, knots_mm: FloatArray, speed_mm_s: float, max_force_n: float = math.inf) -> None:
+        """Move the burr through ``knots_mm`` (K, 3) in {R} at ``speed_mm_s``; stop and raise
+        ``HardwareFault`` where the tared F/T force first exceeds ``max_force_n``."""
         cfg = self.config
         start = self.kin.burr_pose(self.q_cmd)[0] * 1000.0
         pts = np.vstack([start[None], knots_mm])
@@ -275,6 +289,18 @@ class _Engine:
             qd_t[-1] = 0.0
             for k in range(n_ctl):
                 self.step(q_t[k], qd_t[k])
+                if max_force_n < math.inf:
+                    f = float(
+                        np.linalg.norm(
+                            self.ft_buf[(self.ft_count - 1) % FT_BUFFER, 1:4] - self.bias[:3]
+                        )
+                    )
+                    if f > max_force_n:
+                        self.q_cmd = q_t[k].copy()  # stop where it is
+                        self.servo.command(self.q_cmd, None)
+                        raise HardwareFault(
+                            f"guarded move: force {f:.2f} N over the limit {max_force_n} N"
+                        )
             self.q_cmd = q_t[-1].copy()
         n_settle = round(cfg.settle_s / cfg.control_dt_s)
         for _ in range(n_settle):
@@ -312,6 +338,23 @@ class _Engine:
         self.last_wrench, self.last_wrench_time = w, now
         return w
 
+    def stream(self, since_s: float) -> list[Wrench]:
+        """The buffered readings after ``since_s``, converted as ``wrench`` does (the
+        site-to-burr offset is rigid, so the moment transfer needs no stored pose)."""
+        n = min(self.ft_count, FT_BUFFER)
+        order = (np.arange(self.ft_count - n, self.ft_count)) % FT_BUFFER
+        rows = self.ft_buf[order]
+        rows = rows[rows[:, 0] > since_s + 1e-12]
+        if not np.all(np.isfinite(rows)):
+            raise HardwareFault("F/T stream: NaN in the buffered readings")
+        f = -(rows[:, 1:4] - self.bias[:3])
+        m = -(rows[:, 4:7] - self.bias[3:]) * 1000.0 + np.cross(self.site_in_tool * 1000.0, f)
+        out = []
+        for t, fi, mi in zip(rows[:, 0], f, m, strict=True):
+            noise_f, noise_m = ft_noise(self.rng)
+            out.append(Wrench(fi + noise_f, mi + noise_m, float(t)))
+        return out
+
 
 _HIDDEN: weakref.WeakKeyDictionary[MujocoRig, _Engine] = weakref.WeakKeyDictionary()
 
@@ -332,7 +375,7 @@ class MujocoArm(Arm):
         m[:3, 3] = e.burr_mm()
         return Transform(Tool, R, m)
 
-    def follow(self, path: Points[R], speed_mm_s: float) -> None:
+    def follow(self, path: Points[R], speed_mm_s: float, max_force_n: float = math.inf) -> None:
         e = self._engine
         if e.closed:
             raise HardwareFault("the rig is closed")
@@ -347,7 +390,9 @@ class MujocoArm(Arm):
             return
         if not np.all(np.isfinite(xyz)):
             raise InputError("follow: path has non-finite points")
-        e.track(xyz, float(speed_mm_s))
+        if not max_force_n > 0.0:
+            raise InputError(f"follow: max_force_n must be > 0, got {max_force_n}")
+        e.track(xyz, float(speed_mm_s), float(max_force_n))
 
     def retract(self) -> None:
         """Back out along the drill axis, up to the safe height, then aside to the park
@@ -374,6 +419,9 @@ class MujocoForceTorque(ForceTorqueSensor):
 
     def read(self) -> Wrench:
         return self._engine.wrench()
+
+    def stream(self, since_s: float) -> list[Wrench]:
+        return self._engine.stream(since_s)
 
 
 class MujocoCamera(StereoCamera):

@@ -13,7 +13,6 @@ import numpy as np
 
 from biomill_core.component import ComponentSpec
 from biomill_core.context import ControlContext, MillingState
-from biomill_core.errors import HardwareFault
 from biomill_core.frames import R
 from biomill_core.geometry import Points
 from biomill_core.hookspecs import hookimpl
@@ -53,10 +52,7 @@ class OpenLoopControl(MillingController):
         lift = (plan.burr_radius_mm + plan.safety_mm) * plan.surface_path.normals.uvw[0]
         centres = np.vstack([centres[0] + lift, centres, centres[-1] + lift])  # in and out
         rig.spindle.set_running(True)
-        rig.arm.follow(Points(R, centres), c.feed_mm_s)
-        w = rig.force_torque.read()
-        if float(np.linalg.norm(w.force_n)) > c.max_milling_force_n:
-            raise HardwareFault(f"milling force over the limit {c.max_milling_force_n} N")
+        rig.arm.follow(Points(R, centres), c.feed_mm_s, c.max_milling_force_n)  # guarded
         context.depth_mm = depth
         context.k += 1
         recorder.text("controller/state", context.state.value)

@@ -38,10 +38,10 @@ from typing import Any
 import numpy as np
 from scipy.ndimage import convolve1d
 
-from biomill_core.arrays import FloatArray
+from biomill_core.arrays import FloatArray, IntArray
 from biomill_core.component import ComponentSpec
 from biomill_core.context import ControlContext, MillingState
-from biomill_core.errors import HardwareFault, InputError
+from biomill_core.errors import InputError
 from biomill_core.frames import R
 from biomill_core.geometry import Directions, Points
 from biomill_core.hookspecs import hookimpl
@@ -53,6 +53,7 @@ from biomill_core.values import (
     MillingSample,
     Uncertainty,
     UncertaintyWeights,
+    Wrench,
 )
 from biomill_plugins.probing import ContactSettings, approach, probe
 
@@ -309,11 +310,10 @@ class StateAdaptive(MillingController):
         plan, c = ctx.plan, self.config
         assert plan.tau_layer is not None and plan.layer_depths_mm is not None
         j = ctx.layer
-        samples = plan.tau_open.xyz[plan.tau_layer == j]
-        if len(samples):
+        layer = plan.tau_layer == j
+        if np.any(layer):
             rig.spindle.set_running(True)
-            rig.arm.follow(Points(R, samples), c.feed_mm_s)
-        self._check_force(ctx, rig)
+            self._mill(ctx, rig, plan.tau_open.xyz[layer], plan.tau_index[layer])
         ctx.depth_mm = np.maximum(ctx.depth_mm, plan.layer_depths_mm[j])
         ctx.layer += 1
         u = uncertainty(c, plan, ctx.depth_mm, None)
@@ -329,6 +329,32 @@ class StateAdaptive(MillingController):
     ) -> None:
         c, plan = self.config, ctx.plan
         rig.spindle.set_running(False)
+        if perceiver.needs_probes:
+            self._probe(ctx, rig, rec)
+        # Penetrated locations keep their last response (and so their Gamma_i); the
+        # perceiver aggregates over every location in its own way (mean, or a strict vote).
+        # A passive perceiver judges the F/T samples of the milling passes instead.
+        latest = {p.path_index: p for p in ctx.probes}
+        est = perceiver.estimate([latest[i] for i in sorted(latest)], ctx.milling)
+        for i, g in zip(est.path_indices.tolist(), est.gamma_i.tolist(), strict=True):
+            ctx.gamma_by_index[i] = g
+        ctx.boundary = est
+        u = uncertainty(c, plan, ctx.depth_mm, ctx.boundary)
+        ctx.uncertainty = u
+        if g2(ctx.boundary.gamma_trans, u.u_k, c.gamma_th, c.u_term):
+            ctx.enter(MillingState.TERM)
+            return
+        if ctx.refinement_iterations >= c.max_refinements:
+            ctx.fault = f"no termination after {c.max_refinements} refinements"
+            ctx.enter(MillingState.ABORTED)
+            return
+        assert g3(ctx.boundary.gamma_trans, u.u_k, c.gamma_th, c.u_term)
+        self._begin_refinement(ctx)
+
+    def _probe(self, ctx: ControlContext, rig: Rig, rec: Recorder) -> None:
+        """Probe the intact locations (spindle off); the first time, also measure the
+        surface offsets along the path from the contacts."""
+        c, plan = self.config, ctx.plan
         path = plan.surface_path
         centroid = path.points.xyz.mean(axis=0)
         fresh = []
@@ -372,24 +398,6 @@ class StateAdaptive(MillingController):
                 list(range(len(off))),
                 ctx.surface_offset_mm.tolist(),
             )
-        # Penetrated locations keep their last response (and so their Gamma_i); the
-        # perceiver aggregates over every location in its own way (mean, or a strict vote).
-        latest = {p.path_index: p for p in ctx.probes}
-        est = perceiver.estimate([latest[i] for i in sorted(latest)], ctx.milling)
-        for i, g in zip(est.path_indices.tolist(), est.gamma_i.tolist(), strict=True):
-            ctx.gamma_by_index[i] = g
-        ctx.boundary = est
-        u = uncertainty(c, plan, ctx.depth_mm, ctx.boundary)
-        ctx.uncertainty = u
-        if g2(ctx.boundary.gamma_trans, u.u_k, c.gamma_th, c.u_term):
-            ctx.enter(MillingState.TERM)
-            return
-        if ctx.refinement_iterations >= c.max_refinements:
-            ctx.fault = f"no termination after {c.max_refinements} refinements"
-            ctx.enter(MillingState.ABORTED)
-            return
-        assert g3(ctx.boundary.gamma_trans, u.u_k, c.gamma_th, c.u_term)
-        self._begin_refinement(ctx)
 
     def _begin_refinement(self, ctx: ControlContext) -> None:
         c, plan = self.config, ctx.plan
@@ -434,11 +442,10 @@ class StateAdaptive(MillingController):
         # Spark-out passes repeat the same target: the thrust deflects the compliant arm by
         # ~10-30 um on a full pass, and the repeat, engaging only what was left, deflects far
         # less (docs/method.md).
+        pts = np.vstack([above, path, path[-1] + (above - centres[0])])
+        idx = np.r_[-1, loop if loop is not None else np.arange(len(centres)), -1]
         for _ in range(1 + c.spark_out_passes):
-            rig.arm.follow(
-                Points(R, np.vstack([above, path, path[-1] + (above - centres[0])])), c.feed_mm_s
-            )
-            self._check_force(ctx, rig)
+            self._mill(ctx, rig, pts, idx)
         ctx.depth_mm = np.maximum(ctx.depth_mm, target)
         ctx.uncertainty = uncertainty(c, plan, ctx.depth_mm, ctx.boundary)
         reached = g4(ctx.depth_mm, ctx.refinement_start_mm, c.refine_step_mm)
@@ -446,16 +453,33 @@ class StateAdaptive(MillingController):
         if reached or np.all(ctx.depth_mm >= target - 1e-9):
             ctx.enter(MillingState.PERC)
 
-    def _check_force(self, ctx: ControlContext, rig: Rig) -> None:
-        w = rig.force_torque.read()  # raises HardwareFault on a gap or a NaN
-        last = len(ctx.plan.surface_path) - 1
-        ctx.milling.append(MillingSample(last, ctx.passes, w))
+    def _mill(self, ctx: ControlContext, rig: Rig, pts: FloatArray, idx: IntArray) -> None:
+        """One spinning pass through ``pts`` ({R}; ``idx`` the path point of each, -1 for the
+        moves in and out), guarded by the milling force limit. The F/T stream of the pass,
+        averaged over the readings nearest each of the N_p sampling locations, becomes that
+        pass's ``MillingSample``s (the evidence of a passive perceiver)."""
+        c = self.config
+        start = rig.arm.tip().xyz[0]
+        t0 = rig.now_s()
+        rig.arm.follow(Points(R, pts), c.feed_mm_s, c.max_milling_force_n)
+        readings = rig.force_torque.stream(t0)
+        # the arm moves at constant speed from where it was: arc length -> nearest vertex
+        poly = np.vstack([start[None], pts])
+        s_vert = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(poly, axis=0), axis=1))]
+        s_read = c.feed_mm_s * (np.array([w.time_s for w in readings]) - t0)
+        k = np.clip(np.searchsorted(s_vert, s_read), 1, len(s_vert) - 1)
+        k -= (s_read - s_vert[k - 1]) < (s_vert[k] - s_read)
+        at = np.r_[-1, idx][k]  # vertex 0 is the start: no path point
+        for m in probe_indices(len(ctx.plan.surface_path), c.n_probes):
+            near = [w for w, a in zip(readings, at.tolist(), strict=True) if a == m]
+            if near:
+                mean = Wrench(
+                    np.mean([w.force_n for w in near], axis=0),
+                    np.mean([w.torque_nmm for w in near], axis=0),
+                    float(np.mean([w.time_s for w in near])),
+                )
+                ctx.milling.append(MillingSample(m, ctx.passes, mean))
         ctx.passes += 1
-        f = float(np.linalg.norm(w.force_n))
-        if f > self.config.max_milling_force_n:
-            raise HardwareFault(
-                f"milling force {f:.2f} N over the limit {self.config.max_milling_force_n} N"
-            )
 
     def _log(self, ctx: ControlContext, rec: Recorder) -> None:
         rec.text("controller/state", ctx.state.value)

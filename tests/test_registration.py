@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from biomill_core.arrays import FloatArray
 from biomill_core.errors import InputError, RegistrationFailed
 from biomill_core.frames import Mi, Pri
 from biomill_core.geometry import Directions, Points, Transform
@@ -98,6 +99,66 @@ def test_semantic_icp_recovers_a_known_pose_tightly(anatomy: Anatomy, seed: int)
     assert np.array_equal(anatomy.labels[pi], target.labels[qi])
     moved = res.transform.apply(Points(Pri, anatomy.surface.vertices.xyz[pi])).xyz
     assert np.median(np.linalg.norm(moved - target.surface.points.xyz[qi], axis=1)) < 0.06
+
+
+def shorter_skull(anatomy: Anatomy, factor: float) -> tuple[LabelledPointCloud[Mi], FloatArray]:
+    """The dorsal patch of a skull whose Bregma-Lambda is ``factor`` of the prior's: the prior
+    stretched along its AP axis about Bregma (a population prior against an individual), then
+    moved by ``TRUE``; also the true Bregma-Lambda vector in {Mi}."""
+    axes = stereotaxic_axes(anatomy.landmarks)
+    b = anatomy.landmarks[BREGMA]
+    stretch = np.eye(3) + (factor - 1.0) * np.outer(axes.ap, axes.ap)
+    xyz = b + (anatomy.surface.vertices.xyz - b) @ stretch.T
+    normals = anatomy.surface.normals.uvw @ np.linalg.inv(stretch)  # normals: inverse transpose
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    c = axes.coordinates(Points(Pri, xyz))
+    keep = np.hypot(c[:, 0] + 0.5 * factor * 4.2, c[:, 1]) <= 4.5
+    keep &= np.random.default_rng(7).random(len(keep)) < 0.5
+    surf = SurfaceMap(Points(Pri, xyz[keep]), Directions(Pri, normals[keep])).transformed(TRUE)
+    target = LabelledPointCloud(surf, anatomy.labels[keep], anatomy.scheme)
+    bl = TRUE.matrix[:3, :3] @ (stretch @ (anatomy.landmarks[LAMBDA] - b))
+    return target, bl
+
+
+@needs_data
+def test_anchored_fit_finds_bregma_on_a_shorter_skull(anatomy: Anatomy) -> None:
+    # A skull 15 % shorter than the prior (A_J_ and CAST_EIJ_ are 20-23 % shorter): no rigid
+    # motion matches both sutures. Anchored at Bregma and Lambda, Bregma lands where it is
+    # (measured 0.018 mm, 0.94 deg) and the prior's Bregma->Lambda vector along the true one
+    # within the paper's mean; the whole-view fit of the same target misses Bregma by about
+    # half the length difference (0.44 mm, 0.64 deg).
+    target, bl = shorter_skull(anatomy, 0.85)
+    b, la = anatomy.landmarks[BREGMA], anatomy.landmarks[LAMBDA]
+    true_b = TRUE.apply(Points(Pri, b[None, :])).xyz[0]
+    out = {}
+    for name, anchors in (("anchored", ("13", "16")), ("whole", ())):
+        cfg = registrars.SemanticIcpConfig(anchors=anchors)
+        m = registrars.SemanticIcp(cfg).register(anatomy, target).transform.matrix
+        out[name] = (
+            accuracy.point_error_mm(m, b, true_b),
+            accuracy.vector_error_deg(m, la - b, bl),
+        )
+    assert out["anchored"][0] < 0.08 and out["anchored"][1] < 1.4, out
+    assert out["whole"][0] > 2 * out["anchored"][0] and out["whole"][0] > 0.15, out
+
+
+@needs_data
+def test_unknown_anchors_are_refused(anatomy: Anatomy) -> None:
+    with pytest.raises(InputError, match="unknown landmark 'nope'"):
+        cfg = registrars.SemanticIcpConfig(anchors=("nope",))
+        registrars.SemanticIcp(cfg).register(anatomy, dorsal_patch(anatomy))
+
+
+def test_rotation_between_turns_one_direction_onto_another() -> None:
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        u, v = rng.normal(size=3), rng.normal(size=3)
+        r = registrars._rotation_between(u, v)
+        np.testing.assert_allclose(r @ (u / np.linalg.norm(u)), v / np.linalg.norm(v), atol=1e-9)
+        # The least rotation leaves the common normal alone.
+        n = np.cross(u, v)
+        np.testing.assert_allclose(r @ n, n, atol=1e-9)
+    np.testing.assert_allclose(registrars._rotation_between(u, 2 * u), np.eye(3), atol=1e-12)
 
 
 @needs_data

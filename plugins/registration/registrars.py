@@ -17,11 +17,26 @@ Both pick points on a voxel grid (the first point of each voxel, not Open3D's av
 that labels, normals and indices survive, and ``correspondences`` index the caller's arrays:
 column 0 the prior's vertices, column 1 the target's points.
 
+Anchored fit (the default). The prior is a population average: an individual skull differs
+from it in length (Bregma-Lambda 3.25-4.58 mm over the 16 shared scans against the prior's
+4.23 mm), so no rigid motion matches the coronal and the lambdoid sutures at once, and a
+whole-view fit either splits the difference or, on the shortest skulls, aligns the lambdoid
+suture and misses Bregma by 0.7-0.9 mm (measured on the rendered scans with oracle labels).
+Stereotaxy works the other way round: the frame is Bregma plus the direction to Lambda. So
+with ``anchors`` (default Bregma and Lambda of the maga2017 scheme) the class-restricted ICP
+is run once per anchor, each pair weighted by a Gaussian of its prior point's distance to
+that anchor (``anchor_sigma_mm``), from several starts (shifts along the anchors' AP and ML
+directions; the lowest anchor-weighted robust cost wins). The result puts the prior's first
+anchor where the first fit puts it and turns the prior's anchor-to-anchor vector onto the
+line between the two fitted anchors (the least rotation of the first fit that does so).
+``anchors=()`` gives the whole-view fit of eq. TpritoMi as written.
+
 Background (label 0) is, by default, excluded from ``semantic_icp``'s initialisation and ICP:
 it is whatever lies outside the labelled regions (nasal, temporal and occipital bone at the
 edge of the view), its extent depends on how the view is cropped, and it has no anatomical
 counterpart to pin. ``include_background=True`` makes it a class of its own; on the 16 CT
-scans (oracle labels) that raised the mean Bregma error from 0.16 to 0.24 mm.
+scans (oracle labels) that raised the mean Bregma error of the whole-view fit from 0.16 to
+0.24 mm (measured before the anchored fit became the default).
 """
 
 from __future__ import annotations
@@ -206,6 +221,14 @@ class GeometricIcp(Registrar):
 class SemanticIcpConfig:
     """Semantic RANSAC then class-restricted ICP (mm throughout).
 
+    ``anchors``: prior landmark names the fit is anchored at (module docstring; the first
+    two are used; "13" and "16" are Bregma and Lambda in the maga2017 numbering); ``()`` fits
+    the whole view. ``anchor_sigma_mm``: the Gaussian weight's width around an anchor.
+    ``start_ap_mm``, ``start_ml_mm``: extra ICP starts, shifted along the prior's
+    anchor-to-anchor (AP) direction and across it (ML); each start is fitted on the
+    ``start_voxel_mm`` grid and the best, by the anchor-weighted Tukey cost of width
+    ``select_kernel_mm``, refined on ``voxel_mm``.
+
     ``init``: ``semantic`` matches FPFH descriptors only within the same class before
     RANSAC; ``fpfh`` is the baseline's class-blind RANSAC. ``method``: ``point_to_point``
     is eq. TpritoMi as written; ``point_to_plane`` measures each pair along the prior's
@@ -230,12 +253,20 @@ class SemanticIcpConfig:
     voxel_mm: float = 0.08
     max_correspondence_mm: float = 1.0
     kernel_mm: float = 0.5
-    icp_iterations: int = 60
+    icp_iterations: int = 30
     tolerance_mm: float = 1e-6
     min_class_points: int = 20
     min_classes: int = 3
     min_fitness: float = 0.5
     seed: int = 0
+    anchors: tuple[str, ...] = ("13", "16")
+    anchor_sigma_mm: float = 2.0
+    start_ap_mm: tuple[float, ...] = (-1.0, -0.5, 0.5, 1.0)
+    start_ml_mm: tuple[float, ...] = (-0.5, 0.5)
+    start_voxel_mm: float = 0.16
+    start_iterations: int = 20
+    start_tolerance_mm: float = 1e-3
+    select_kernel_mm: float = 0.3
 
 
 class SemanticIcp(Registrar):
@@ -252,6 +283,8 @@ class SemanticIcp(Registrar):
             )
         if config.min_classes < 1 or config.kernel_mm < 0:
             raise InputError("semantic_icp: min_classes must be >= 1 and kernel_mm >= 0")
+        if config.anchors:
+            _positive(config, "anchor_sigma_mm", "start_voxel_mm", "select_kernel_mm")
         self.config = config
 
     def register(self, anatomy: Anatomy, target: LabelledPointCloud[Mi]) -> RegistrationResult:
@@ -284,13 +317,22 @@ class SemanticIcp(Registrar):
             )
         q_icp = q_icp[np.isin(q_lab[q_icp], classes)]
 
+        anchors = [anatomy.landmarks[name] for name in c.anchors[:2]]  # InputError names them
+
         init = self._initialise(p_xyz, p_n, p_lab, q_xyz, q_n, q_lab, classes)
 
         p_icp = voxel_pick(p_xyz, c.voxel_mm)
         p_icp = p_icp[np.isin(p_lab[p_icp], classes)]
-        m, pairs_p, pairs_q, fitness, rmse = self._icp(
-            init, p_xyz[p_icp], p_n[p_icp], p_lab[p_icp], q_xyz[q_icp], q_lab[q_icp], classes
-        )
+        if anchors:
+            m = self._anchored(init, anchors, p_xyz, p_n, p_lab, q_xyz, q_lab, classes)
+            m, pairs_p, pairs_q, fitness, rmse = self._icp(
+                m, p_xyz[p_icp], p_n[p_icp], p_lab[p_icp], q_xyz[q_icp], q_lab[q_icp], classes,
+                iterations=0,
+            )  # fmt: skip
+        else:
+            m, pairs_p, pairs_q, fitness, rmse = self._icp(
+                init, p_xyz[p_icp], p_n[p_icp], p_lab[p_icp], q_xyz[q_icp], q_lab[q_icp], classes
+            )
         _check_fitness("semantic_icp", fitness, rmse, c.min_fitness)
         return _result(m, fitness, rmse, p_icp[pairs_p], q_icp[pairs_q], t0)
 
@@ -342,52 +384,198 @@ class SemanticIcp(Registrar):
         q_xyz: FloatArray,
         q_lab: IntArray,
         classes: list[int],
+        iterations: int | None = None,
     ) -> tuple[FloatArray, IntArray, IntArray, float, float]:
-        """Class-restricted ICP from ``init`` (T_{Mi->Pri}); returns the transform, the
-        final pairs (indices into the given prior and target arrays), fitness and RMSE."""
+        """Class-restricted ICP from ``init`` (T_{Mi->Pri}) for ``iterations`` (default the
+        config's; 0 only scores ``init``); returns the transform, the final pairs (indices
+        into the given prior and target arrays), fitness and RMSE."""
         c = self.config
-        trees: dict[int, tuple[Any, IntArray]] = {}
+        fit = _ClassFit(p_xyz, p_n, p_lab, q_xyz, q_lab, classes, c)
+        its = c.icp_iterations if iterations is None else iterations
+        m = fit.run(init, its) if its else init
+        m = _as_matrix(m)
+        pi, qi, d = fit.pairs(m, c.max_correspondence_mm)
+        fitness = len(pi) / len(q_xyz)
+        rmse = float(np.sqrt(np.mean(d**2))) if len(d) else float("inf")
+        return m, pi, qi, fitness, rmse
+
+    def _anchored(
+        self,
+        init: FloatArray,
+        anchors: list[FloatArray],
+        p_xyz: FloatArray,
+        p_n: FloatArray,
+        p_lab: IntArray,
+        q_xyz: FloatArray,
+        q_lab: IntArray,
+        classes: list[int],
+    ) -> FloatArray:
+        """T_{Mi->Pri} anchored at the first anchor and oriented along the first two."""
+        c = self.config
+        grids = {}
+        for v in (c.start_voxel_mm, c.voxel_mm):
+            pk, qk = voxel_pick(p_xyz, v), voxel_pick(q_xyz, v)
+            pk, qk = pk[np.isin(p_lab[pk], classes)], qk[np.isin(q_lab[qk], classes)]
+            grids[v] = _ClassFit(p_xyz[pk], p_n[pk], p_lab[pk], q_xyz[qk], q_lab[qk], classes, c)
+        ap, ml = _shift_axes(anchors, p_xyz, p_n)
+        shifts = [(0.0, 0.0)]
+        shifts += [(a, 0.0) for a in c.start_ap_mm] + [(0.0, b) for b in c.start_ml_mm]
+        fitted: list[FloatArray] = []
+        start = init
+        for anchor in anchors:
+            best: tuple[float, FloatArray] | None = None
+            for da, db in shifts:
+                m0 = start.copy()
+                m0[:3, 3] += da * ap + db * ml  # the target slid over the prior
+                try:
+                    m1 = grids[c.start_voxel_mm].run(
+                        m0, c.start_iterations, anchor, c.start_tolerance_mm
+                    )
+                except RegistrationFailed:
+                    continue
+                cost = grids[c.start_voxel_mm].cost(m1, anchor)
+                if best is None or cost < best[0]:
+                    best = (cost, m1)
+            if best is None:
+                raise RegistrationFailed(
+                    "semantic_icp: the anchored ICP lost its correspondences from every start"
+                )
+            m = _as_matrix(grids[c.voxel_mm].run(best[1], c.icp_iterations, anchor))
+            fitted.append(m)
+            start = m
+        # Pri -> Mi of each fit; the first anchor's place and the anchors' direction.
+        to_mi = [np.linalg.inv(m) for m in fitted]
+        q0 = to_mi[0][:3, :3] @ anchors[0] + to_mi[0][:3, 3]
+        rot = to_mi[0][:3, :3]
+        if len(anchors) > 1:
+            q1 = to_mi[1][:3, :3] @ anchors[1] + to_mi[1][:3, 3]
+            rot = _rotation_between(rot @ (anchors[1] - anchors[0]), q1 - q0) @ rot
+        out = np.eye(4)
+        out[:3, :3] = rot
+        out[:3, 3] = q0 - rot @ anchors[0]
+        return _as_matrix(np.linalg.inv(out))
+
+
+class _ClassFit:
+    """Class-restricted, optionally anchor-weighted, ICP between fixed point sets."""
+
+    def __init__(
+        self,
+        p_xyz: FloatArray,
+        p_n: FloatArray,
+        p_lab: IntArray,
+        q_xyz: FloatArray,
+        q_lab: IntArray,
+        classes: list[int],
+        config: SemanticIcpConfig,
+    ) -> None:
+        self.p_xyz, self.p_n, self.q_xyz, self.q_lab = p_xyz, p_n, q_xyz, q_lab
+        self.c = config
+        self.trees: dict[int, tuple[Any, IntArray]] = {}
         for k in classes:
             idx = np.flatnonzero(p_lab == k).astype(np.int64)
-            trees[k] = (cKDTree(p_xyz[idx]), idx)
-        groups = {k: np.flatnonzero(q_lab == k).astype(np.int64) for k in classes}
-        m = init.copy()
-        for _ in range(c.icp_iterations):
-            pi, qi, _ = _class_pairs(m, q_xyz, groups, trees, c.max_correspondence_mm)
+            self.trees[k] = (cKDTree(p_xyz[idx]), idx)
+        self.groups = {k: np.flatnonzero(q_lab == k).astype(np.int64) for k in classes}
+
+    def pairs(self, m: FloatArray, max_mm: float) -> tuple[IntArray, IntArray, FloatArray]:
+        return _class_pairs(m, self.q_xyz, self.groups, self.trees, max_mm)
+
+    def _anchor_weight(self, xyz: FloatArray, anchor: FloatArray | None) -> FloatArray:
+        if anchor is None:
+            return np.ones(len(xyz))
+        d2 = np.sum((xyz - anchor) ** 2, axis=1)
+        out: FloatArray = np.exp(-d2 / (2.0 * self.c.anchor_sigma_mm**2))
+        return out
+
+    def run(
+        self,
+        m: FloatArray,
+        iterations: int,
+        anchor: FloatArray | None = None,
+        tolerance_mm: float | None = None,
+    ) -> FloatArray:
+        """ICP from ``m`` (T_{Mi->Pri}); weights: class balance x anchor x Tukey kernel."""
+        c = self.c
+        tol = c.tolerance_mm if tolerance_mm is None else tolerance_mm
+        m = m.copy()
+        for _ in range(iterations):
+            pi, qi, _ = self.pairs(m, c.max_correspondence_mm)
             if len(pi) < 6:
                 raise RegistrationFailed(
                     "semantic_icp: ICP lost its correspondences (fewer than 6 same-class pairs "
                     f"within {c.max_correspondence_mm} mm)"
                 )
-            src = q_xyz[qi] @ m[:3, :3].T + m[:3, 3]
-            dst = p_xyz[pi]
-            w = np.ones(len(pi))
+            src = self.q_xyz[qi] @ m[:3, :3].T + m[:3, 3]
+            dst = self.p_xyz[pi]
+            # Balance by pair counts, not by anchor weight: far classes must stay light.
+            w = self._anchor_weight(dst, anchor)
             if c.class_balanced:
-                lab = q_lab[qi]
+                lab = self.q_lab[qi]
                 per = np.bincount(lab, minlength=int(lab.max()) + 1).astype(np.float64)
-                w = 1.0 / per[lab]
+                w = w / per[lab]
             if c.method == "point_to_plane":
-                r = np.einsum("ij,ij->i", src - dst, p_n[pi])
+                r = np.einsum("ij,ij->i", src - dst, self.p_n[pi])
             else:
                 r = np.linalg.norm(src - dst, axis=1)
             if c.kernel_mm > 0:
                 w = w * np.where(np.abs(r) < c.kernel_mm, (1 - (r / c.kernel_mm) ** 2) ** 2, 0.0)
-            if np.count_nonzero(w) < 6:
+            if np.count_nonzero(w > 1e-12) < 6:
                 raise RegistrationFailed("semantic_icp: the robust kernel rejected every pair")
             if c.method == "point_to_plane":
-                step = _point_to_plane_step(src, dst, p_n[pi], w)
+                step = _point_to_plane_step(src, dst, self.p_n[pi], w)
             else:
                 step = _weighted_kabsch(src, dst, w)
             m = step @ m
             # The rotation counts as its displacement at 10 mm, about the size of a skull.
             moved = np.linalg.norm(step[:3, 3]) + np.linalg.norm(step[:3, :3] - np.eye(3)) * 10.0
-            if moved < c.tolerance_mm:
+            if moved < tol:
                 break
-        m = _as_matrix(m)
-        pi, qi, d = _class_pairs(m, q_xyz, groups, trees, c.max_correspondence_mm)
-        fitness = len(pi) / len(q_xyz)
-        rmse = float(np.sqrt(np.mean(d**2))) if len(d) else float("inf")
-        return m, pi, qi, fitness, rmse
+        return m
+
+    def cost(self, m: FloatArray, anchor: FloatArray | None) -> float:
+        """Anchor-weighted, class-balanced mean Tukey loss (0: every point on a same-class
+        prior point; 1: none within ``select_kernel_mm``)."""
+        k_mm = self.c.select_kernel_mm
+        moved = self.q_xyz @ m[:3, :3].T + m[:3, 3]
+        num = den = 0.0
+        for k, qk in self.groups.items():
+            if len(qk) == 0:
+                continue
+            tree, _ = self.trees[k]
+            d, _ = tree.query(moved[qk], distance_upper_bound=k_mm)
+            u = np.where(np.isfinite(d), np.minimum(d / k_mm, 1.0), 1.0)
+            rho = 1.0 - (1.0 - u**2) ** 3
+            g = self._anchor_weight(moved[qk], anchor)
+            scale = 1.0 / len(qk) if self.c.class_balanced else 1.0
+            num += float(rho @ g) * scale
+            den += float(g.sum()) * scale
+        return num / den if den > 0 else 1.0
+
+
+def _shift_axes(
+    anchors: list[FloatArray], p_xyz: FloatArray, p_n: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """Unit AP (anchor 1 -> anchor 0, in the surface's tangent plane) and ML directions of the
+    prior at the first anchor; with one anchor, the prior frame's x and y in that plane."""
+    near = np.linalg.norm(p_xyz - anchors[0], axis=1) < 1.0
+    n = p_n[near].mean(axis=0) if near.any() else np.array([0.0, 0.0, 1.0])
+    n = n / np.linalg.norm(n)
+    ap = anchors[0] - anchors[1] if len(anchors) > 1 else np.array([0.0, 1.0, 0.0])
+    ap = ap - (ap @ n) * n
+    ap = ap / np.linalg.norm(ap)
+    ml = np.cross(ap, n)
+    return ap, ml
+
+
+def _rotation_between(u: FloatArray, v: FloatArray) -> FloatArray:
+    """The least rotation taking the direction of ``u`` onto that of ``v``."""
+    u, v = u / np.linalg.norm(u), v / np.linalg.norm(v)
+    axis = np.cross(u, v)
+    s = np.linalg.norm(axis)
+    if s < 1e-12:
+        return np.eye(3)
+    out: FloatArray = Rotation.from_rotvec(axis / s * np.arctan2(s, float(u @ v))).as_matrix()
+    return out
 
 
 def _class_feature_pairs(

@@ -272,7 +272,7 @@ def test_milling_force_over_the_limit_is_a_fault() -> None:
     rig = ShellRig(_plan().surface_path.points.xyz, np.full(N, 0.34))
 
     def hard_read() -> Wrench:
-        return Wrench(np.array([0.0, 0.0, -9.0]), np.zeros(3), 0.0)
+        return Wrench(np.array([0.0, 0.0, -12.0]), np.zeros(3), 0.0)
 
     rig._ft.read = hard_read  # type: ignore[method-assign]
     with pytest.raises(HardwareFault, match="over the limit"):

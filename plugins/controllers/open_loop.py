@@ -24,7 +24,7 @@ from biomill_core.values import DepthProfile, MillingPlan
 class OpenLoopControlConfig:
     feed_mm_s: float = 0.5
     layers: int = 4
-    max_milling_force_n: float = 5.0
+    max_milling_force_n: float = 10.0  # the same guard as state_adaptive (see there)
 
     def __post_init__(self) -> None:
         if self.layers < 1 or self.feed_mm_s <= 0:

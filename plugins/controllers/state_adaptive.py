@@ -87,7 +87,10 @@ class StateAdaptiveConfig:
     hanning_points: int = 9
     max_over_prior_mm: float = 0.15
     max_refinements: int = 30
-    max_milling_force_n: float = 5.0  # beyond this the burr is jammed or off the plan
+    # guard against a jammed or off-plan burr: about twice the highest thrust of normal passes
+    # in the simulated world (5.1 N on the demo egg, 2026-12-14); a real rig takes it from the
+    # handpiece and burr ratings
+    max_milling_force_n: float = 10.0
     # Our extension (docs/method.md): refer refinement depths to the surface the first
     # perception's contacts measured, not to the reconstructed one.
     surface_correction: bool = True

@@ -172,6 +172,76 @@ def test_geometric_icp_recovers_a_known_pose(anatomy: Anatomy, seed: int) -> Non
     assert res.fitness > 0.95 and res.correspondences.shape[1] == 2
 
 
+def turned_about_dorsal_axis(anatomy: Anatomy) -> FloatArray:
+    """T_{Mi->Pri} of ``TRUE`` followed by a half turn of the prior about its dorsal axis
+    through the Bregma-Lambda midpoint: the front-back flip a single RANSAC run can give."""
+    axes = stereotaxic_axes(anatomy.landmarks)
+    mid = 0.5 * (anatomy.landmarks[BREGMA] + anatomy.landmarks[LAMBDA])
+    turn = np.eye(4)
+    turn[:3, :3] = Rotation.from_rotvec(np.pi * axes.dv).as_matrix()
+    turn[:3, 3] = mid - turn[:3, :3] @ mid
+    out: FloatArray = turn @ TRUE.inverse().matrix
+    return out
+
+
+@needs_data
+def test_geometric_icp_keeps_the_right_pose_among_flipped_hypotheses(
+    anatomy: Anatomy, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # RANSAC is replaced by two flipped hypotheses and a slightly-off right one, in that
+    # order: the refined right one must win, wherever it comes in the list.
+    flipped = turned_about_dorsal_axis(anatomy)
+    near = TRUE.inverse().matrix.copy()
+    near[:3, 3] += [0.1, -0.1, 0.05]
+    seen: list[int] = []
+
+    def hypotheses(self: Any, *args: Any) -> list[FloatArray]:
+        seen.append(self.config.hypotheses)
+        return [flipped, flipped.copy(), near]
+
+    monkeypatch.setattr(registrars.GeometricIcp, "_hypotheses", hypotheses)
+    res = registrars.GeometricIcp(registrars.GeometricIcpConfig()).register(
+        anatomy, dorsal_patch(anatomy, seed=4)
+    )
+    e_b, e_a = errors(anatomy, res.transform)
+    assert e_b < 0.1 and e_a < 1.0, (e_b, e_a)
+    assert seen == [registrars.GeometricIcpConfig().hypotheses]
+
+
+@needs_data
+def test_geometric_icp_ranks_hypotheses_by_inlier_rmse_above_the_fitness_bound(
+    anatomy: Anatomy, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # On the rendered scans the flipped pose often explains *more* points within 0.3 mm but
+    # with a larger RMSE; a hypothesis under min_fitness is never kept, however small its RMSE.
+    class Refined:
+        def __init__(self, m: FloatArray, fitness: float, rmse: float) -> None:
+            self.transformation, self.fitness, self.inlier_rmse = m, fitness, rmse
+            self.correspondence_set = np.array([[0, 0], [1, 1]])
+
+    flipped, right = turned_about_dorsal_axis(anatomy), TRUE.inverse().matrix
+    outcomes = {0: Refined(flipped, 0.95, 0.10), 1: Refined(right, 0.92, 0.07)}
+    outcomes[2] = Refined(flipped, 0.30, 0.01)
+    inits = [np.full((4, 4), float(k)) for k in outcomes]
+
+    def refine(self: Any, init: FloatArray, src: Any, dst: Any) -> Refined:
+        return outcomes[int(init[0, 0])]
+
+    monkeypatch.setattr(registrars.GeometricIcp, "_hypotheses", lambda self, *a: inits)
+    monkeypatch.setattr(registrars.GeometricIcp, "_refine", refine)
+    res = registrars.GeometricIcp(registrars.GeometricIcpConfig()).register(
+        anatomy, dorsal_patch(anatomy)
+    )
+    np.testing.assert_allclose(res.transform.matrix, TRUE.matrix, atol=1e-9)
+    assert (res.fitness, res.inlier_rmse_mm) == (0.92, 0.07)
+    # Every hypothesis under the bound: the registrar refuses rather than return one.
+    outcomes[0].fitness = outcomes[1].fitness = 0.4
+    with pytest.raises(RegistrationFailed, match="min_fitness"):
+        registrars.GeometricIcp(registrars.GeometricIcpConfig()).register(
+            anatomy, dorsal_patch(anatomy)
+        )
+
+
 @needs_data
 @pytest.mark.parametrize("kind", ["semantic", "geometric"])
 def test_registration_is_deterministic_given_a_seed(anatomy: Anatomy, kind: str) -> None:
@@ -239,6 +309,8 @@ def test_a_different_label_scheme_is_refused(anatomy: Anatomy) -> None:
 def test_bad_configs_are_refused() -> None:
     with pytest.raises(InputError, match="voxel_mm"):
         registrars.GeometricIcp(registrars.GeometricIcpConfig(voxel_mm=0.0))
+    with pytest.raises(InputError, match="hypotheses"):
+        registrars.GeometricIcp(registrars.GeometricIcpConfig(hypotheses=0))
     with pytest.raises(InputError, match="method"):
         registrars.SemanticIcp(registrars.SemanticIcpConfig(method="plane"))  # type: ignore[arg-type]
 

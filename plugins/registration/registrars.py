@@ -5,7 +5,7 @@ class-consistent correspondences, then ICP whose correspondences are searched on
 identical anatomical classes (one KD-tree per class), minimising eq. TpritoMi,
 sum ||q_i - T p_i||^2 over the matched pairs (point-to-point; point-to-plane is a config
 choice). ``geometric_icp`` is the baseline: FPFH-RANSAC plus point-to-plane ICP on geometry
-alone, as Open3D provides them.
+alone, as Open3D provides them (the best of several RANSAC runs; see ``GeometricIcp``).
 
 Both register the *target onto the prior* and return the inverse. The target is the patch a
 microscope sees, the prior the whole dorsal vault; matching each observed point to the prior
@@ -135,20 +135,24 @@ def _as_matrix(m: Any) -> FloatArray:
 
 @dataclass(frozen=True)
 class GeometricIcpConfig:
-    """FPFH-RANSAC then point-to-plane ICP (mm throughout).
+    """FPFH-RANSAC then point-to-plane ICP, the best of several hypotheses (mm throughout).
 
     ``feature_voxel_mm``: grid for FPFH and RANSAC; ``fpfh_radius_mm`` its neighbourhood;
-    ``ransac_distance_mm``: inlier distance of RANSAC; ``voxel_mm``: grid for ICP;
+    ``ransac_distance_mm``: inlier distance of RANSAC; ``hypotheses``: independent RANSAC
+    runs (seeds ``seed``, ``seed + 1``, ...), each refined by ICP; ``ransac_iterations`` and
+    ``ransac_confidence`` bound each run. ``voxel_mm``: grid for ICP;
     ``max_correspondence_mm``: ICP pair distance, also the inlier distance of the reported
-    fitness (fraction of target points with a prior point that close) and RMSE;
-    ``min_points``: fewest target points on the ICP grid; ``min_fitness``: the bound below
-    which ``RegistrationFailed`` is raised; ``seed``: Open3D's random seed.
+    fitness (fraction of target points with a prior point that close) and RMSE; of the
+    refined hypotheses with fitness at least ``min_fitness`` the one with the lowest inlier
+    RMSE is kept. ``min_points``: fewest target points on the ICP grid; ``min_fitness``: the
+    bound below which ``RegistrationFailed`` is raised; ``seed``: Open3D's first seed.
     """
 
     feature_voxel_mm: float = 0.25
     fpfh_radius_mm: float = 1.25
     ransac_distance_mm: float = 0.375
-    ransac_iterations: int = 200_000
+    hypotheses: int = 6
+    ransac_iterations: int = 50_000
     ransac_confidence: float = 0.9999
     voxel_mm: float = 0.08
     max_correspondence_mm: float = 0.3
@@ -159,11 +163,22 @@ class GeometricIcpConfig:
 
 
 class GeometricIcp(Registrar):
-    """The baseline: no semantics, geometry alone (Open3D's FPFH-RANSAC and ICP)."""
+    """The baseline: no semantics, geometry alone (Open3D's FPFH-RANSAC and ICP).
+
+    A single RANSAC run is close to a coin toss between the right pose and one turned by
+    180 deg about the dorsal axis (the vault is nearly symmetric front to back, and FPFH does
+    not tell the two ends apart): on the 16 rendered scans 52 of 224 runs (seeds 0-5 at
+    200 000 iterations, 0-7 at 50 000) came out turned. So, as is usual with RANSAC, several
+    runs are made, each is refined by ICP, and the refined pose with the lowest inlier RMSE is
+    kept. Fitness does not separate them (a turned vault still lies within 0.3 mm of the prior
+    almost everywhere, and often covers more points); on every scan the turned pose's inlier
+    RMSE was the higher, by 0.003-0.04 mm.
+    """
 
     def __init__(self, config: GeometricIcpConfig) -> None:
         _positive(config, "feature_voxel_mm", "fpfh_radius_mm", "ransac_distance_mm", "voxel_mm")
         _positive(config, "max_correspondence_mm", "ransac_iterations", "icp_iterations")
+        _positive(config, "hypotheses")
         self.config = config
 
     def register(self, anatomy: Anatomy, target: LabelledPointCloud[Mi]) -> RegistrationResult:
@@ -177,40 +192,62 @@ class GeometricIcp(Registrar):
                 f"geometric_icp: the target has {len(q_icp)} points on a {c.voxel_mm} mm grid, "
                 f"fewer than min_points {c.min_points}"
             )
-        p_f, q_f = voxel_pick(p_xyz, c.feature_voxel_mm), voxel_pick(q_xyz, c.feature_voxel_mm)
-        src, dst = _cloud(q_xyz[q_f], q_n[q_f]), _cloud(p_xyz[p_f], p_n[p_f])
-        feat_src, feat_dst = _reg.Feature(), _reg.Feature()
-        feat_src.data = _fpfh(q_xyz[q_f], q_n[q_f], c.fpfh_radius_mm).T
-        feat_dst.data = _fpfh(p_xyz[p_f], p_n[p_f], c.fpfh_radius_mm).T
-        o3d.utility.random.seed(c.seed)
-        ransac = _reg.registration_ransac_based_on_feature_matching(
-            src,
-            dst,
-            feat_src,
-            feat_dst,
-            True,
-            c.ransac_distance_mm,
-            _reg.TransformationEstimationPointToPoint(False),
-            3,
-            _checkers(c.ransac_distance_mm),
-            _reg.RANSACConvergenceCriteria(c.ransac_iterations, c.ransac_confidence),
-        )
-        if ransac.fitness <= 0.0:
-            raise RegistrationFailed("geometric_icp: RANSAC found no consistent correspondences")
         p_icp = voxel_pick(p_xyz, c.voxel_mm)
-        icp = _reg.registration_icp(
-            _cloud(q_xyz[q_icp], q_n[q_icp]),
-            _cloud(p_xyz[p_icp], p_n[p_icp]),
-            c.max_correspondence_mm,
-            ransac.transformation,
-            _reg.TransformationEstimationPointToPlane(),
-            _reg.ICPConvergenceCriteria(1e-7, 1e-7, c.icp_iterations),
-        )
+        src = _cloud(q_xyz[q_icp], q_n[q_icp])
+        dst = _cloud(p_xyz[p_icp], p_n[p_icp])
+        refined = [
+            self._refine(init, src, dst) for init in self._hypotheses(p_xyz, p_n, q_xyz, q_n)
+        ]
+        # Hypotheses that pass the fitness bound come first; among them the lowest RMSE.
+        icp = min(refined, key=lambda r: (r.fitness < c.min_fitness, r.inlier_rmse))
         fitness, rmse = float(icp.fitness), float(icp.inlier_rmse)
         _check_fitness("geometric_icp", fitness, rmse, c.min_fitness)
         corr = np.asarray(icp.correspondence_set, dtype=np.int64).reshape(-1, 2)
         return _result(
             _as_matrix(icp.transformation), fitness, rmse, p_icp[corr[:, 1]], q_icp[corr[:, 0]], t0
+        )
+
+    def _hypotheses(
+        self, p_xyz: FloatArray, p_n: FloatArray, q_xyz: FloatArray, q_n: FloatArray
+    ) -> list[FloatArray]:
+        """T_{Mi->Pri} of each RANSAC run that found consistent correspondences."""
+        c = self.config
+        p_f, q_f = voxel_pick(p_xyz, c.feature_voxel_mm), voxel_pick(q_xyz, c.feature_voxel_mm)
+        src, dst = _cloud(q_xyz[q_f], q_n[q_f]), _cloud(p_xyz[p_f], p_n[p_f])
+        feat_src, feat_dst = _reg.Feature(), _reg.Feature()
+        feat_src.data = _fpfh(q_xyz[q_f], q_n[q_f], c.fpfh_radius_mm).T
+        feat_dst.data = _fpfh(p_xyz[p_f], p_n[p_f], c.fpfh_radius_mm).T
+        out: list[FloatArray] = []
+        for k in range(c.hypotheses):
+            o3d.utility.random.seed(c.seed + k)
+            ransac = _reg.registration_ransac_based_on_feature_matching(
+                src,
+                dst,
+                feat_src,
+                feat_dst,
+                True,
+                c.ransac_distance_mm,
+                _reg.TransformationEstimationPointToPoint(False),
+                3,
+                _checkers(c.ransac_distance_mm),
+                _reg.RANSACConvergenceCriteria(c.ransac_iterations, c.ransac_confidence),
+            )
+            if ransac.fitness > 0.0:
+                out.append(_as_matrix(ransac.transformation))
+        if not out:
+            raise RegistrationFailed("geometric_icp: RANSAC found no consistent correspondences")
+        return out
+
+    def _refine(self, init: FloatArray, src: Any, dst: Any) -> Any:
+        """Open3D's point-to-plane ICP from ``init`` (T_{Mi->Pri}); its RegistrationResult."""
+        c = self.config
+        return _reg.registration_icp(
+            src,
+            dst,
+            c.max_correspondence_mm,
+            init,
+            _reg.TransformationEstimationPointToPlane(),
+            _reg.ICPConvergenceCriteria(1e-7, 1e-7, c.icp_iterations),
         )
 
 

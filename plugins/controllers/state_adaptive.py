@@ -447,8 +447,10 @@ class StateAdaptive(MillingController):
         # less (docs/method.md).
         pts = np.vstack([above, path, path[-1] + (above - centres[0])])
         idx = np.r_[-1, loop if loop is not None else np.arange(len(centres)), -1]
-        for _ in range(1 + c.spark_out_passes):
-            self._mill(ctx, rig, pts, idx)
+        for k in range(1 + c.spark_out_passes):
+            # a spark-out pass engages only what the pass before left: its lower thrust is
+            # not evidence of breakthrough, so it is not recorded
+            self._mill(ctx, rig, pts, idx, record=k == 0)
         ctx.depth_mm = np.maximum(ctx.depth_mm, target)
         ctx.uncertainty = uncertainty(c, plan, ctx.depth_mm, ctx.boundary)
         reached = g4(ctx.depth_mm, ctx.refinement_start_mm, c.refine_step_mm)
@@ -456,7 +458,9 @@ class StateAdaptive(MillingController):
         if reached or np.all(ctx.depth_mm >= target - 1e-9):
             ctx.enter(MillingState.PERC)
 
-    def _mill(self, ctx: ControlContext, rig: Rig, pts: FloatArray, idx: IntArray) -> None:
+    def _mill(
+        self, ctx: ControlContext, rig: Rig, pts: FloatArray, idx: IntArray, record: bool = True
+    ) -> None:
         """One spinning pass through ``pts`` ({R}; ``idx`` the path point of each, -1 for the
         moves in and out), guarded by the milling force limit. The F/T stream of the pass,
         averaged over the readings nearest each of the N_p sampling locations, becomes that
@@ -465,6 +469,8 @@ class StateAdaptive(MillingController):
         start = rig.arm.tip().xyz[0]
         t0 = rig.now_s()
         rig.arm.follow(Points(R, pts), c.feed_mm_s, c.max_milling_force_n)
+        if not record:
+            return
         readings = rig.force_torque.stream(t0)
         # the arm moves at constant speed from where it was: arc length -> nearest vertex
         poly = np.vstack([start[None], pts])

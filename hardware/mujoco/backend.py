@@ -241,9 +241,12 @@ class _Engine:
         self._apply_force()
         self.servo.run(self.nstep)
         self._interact(p0, self.burr_mm())
+        # the F/T driver's buffer (slice copies: np.r_ costs ~5 us, a tenth of the period)
         row = self.ft_buf[self.ft_count % FT_BUFFER]
+        s = self.data.sensordata
         row[0] = self.data.time
-        row[1:] = self._raw_ft()
+        row[1:4] = s[self.f_adr : self.f_adr + 3]
+        row[4:7] = s[self.t_adr : self.t_adr + 3]
         self.ft_count += 1
 
     def track(self, knots_mm: FloatArray, speed_mm_s: float, max_force_n: float = math.inf) -> None:

@@ -216,6 +216,16 @@ def normal_at(outer: FloatArray, cell: float, iy: int, ix: int) -> tuple[float, 
 
 
 @numba.njit(cache=True, nogil=True)
+def local_stiffness(
+    outer: FloatArray, inner: FloatArray, iy: int, ix: int, k_b: float, site_t: float
+) -> float:
+    """Intact shell stiffness at a cell: the specimen's k_b scaled by (t / t_site)^2
+    (Reissner), t the cell's original thickness (at least 20 um)."""
+    t = max(outer[iy, ix] - inner[iy, ix], 0.02)
+    return float(k_b * (t / site_t) ** 2)
+
+
+@numba.njit(cache=True, nogil=True)
 def mill_segment(
     x: FloatArray,
     y: FloatArray,
@@ -253,9 +263,7 @@ def mill_segment(
     if j0 >= j1 or i0 >= i1:
         return 0, 0.0, -np.inf
     iy, ix = cell_of(x[0], y[0], cell, nx, ny, p1[0], p1[1])
-    # intact local shell stiffness (Reissner: k ~ t^2 at the specimen's site thickness)
-    t_loc = max(outer[iy, ix] - inner[iy, ix], 0.02)
-    k_s = k_b * (t_loc / site_t) ** 2
+    k_s = local_stiffness(outer, inner, iy, ix, k_b, site_t)
     compliance = base_compliance + 1.0 / k_s
     beta = line_load * pressure[iy, ix] * 2.0 * compliance
     lift, removed, height, overcut = mill_box(

@@ -148,9 +148,16 @@ class Workpiece:
         """Intact stiffness at ``xy``: the specimen's k_b scaled by (t / t_site)^2 (Reissner)."""
         iy, ix = self._cell(xy)
         m = self.params
-        # one cell of outer - inner (truth.thickness_mm would build the whole grid per call)
-        t = float(self.truth.outer_z_mm[iy, ix] - self.truth.inner_z_mm[iy, ix])
-        return m.k_b_n_per_mm * (max(t, 0.02) / m.site_thickness_mm) ** 2
+        return float(
+            kernel.local_stiffness(
+                self.truth.outer_z_mm,
+                self.truth.inner_z_mm,
+                iy,
+                ix,
+                m.k_b_n_per_mm,
+                m.site_thickness_mm,
+            )
+        )
 
     def through_mask(self) -> NDArray[np.bool_]:
         """Cells milled through to within ``THROUGH_TOL_MM`` of the inner boundary."""

@@ -86,6 +86,23 @@ def measured_kt_over_kb(truth: SpecimenTruth) -> tuple[float, float]:
     return kb0, ke / ks
 
 
+def _gear_offset_s(rig: Any, truth: SpecimenTruth, path_s: FloatArray) -> FloatArray:
+    """The normal (specimen z) part of the true minus the encoder-reported burr position at
+    each point of ``path_s`` (mm): the arm's gear transmission error there."""
+    from biomill_hardware.mujoco.backend import _engine_of
+
+    e = _engine_of(rig)
+    pts_r = truth.pose.apply(Points(Specimen, path_s)).xyz / 1000.0
+    q = e.kin.solve(pts_r[0], e.q_cmd)
+    out = np.empty(len(pts_r))
+    for k, target in enumerate(pts_r):
+        for _ in range(3):
+            q, _ = e.kin.ik_step(q, target)
+        d_r = e.kin.burr_pose(e.servo.te.link(q))[0] - e.kin.burr_pose(q)[0]
+        out[k] = float((truth.pose.matrix[:3, :3].T @ d_r)[2]) * 1000.0
+    return out
+
+
 def open_loop_depth_errors(truth: SpecimenTruth, depth_mm: float, seed: int) -> FloatArray:
     """Commanded minus realised depth (mm) at the path points of an open-loop circle cut at
     ``depth_mm`` below the true surface by the MuJoCo rig (positive: shallower than
@@ -103,9 +120,14 @@ def open_loop_depth_errors(truth: SpecimenTruth, depth_mm: float, seed: int) -> 
     iy = np.clip(np.round((py - g.y0_mm) / g.cell_mm).astype(int), 0, g.ny - 1)
     surf = truth.outer_z_mm[iy, ix]
     path_s = np.column_stack([px, py, surf - depth_mm + BURR_RADIUS_MM])
+    rig = MujocoRig(MujocoConfig(), truth, seed, microscope=False)
+    # The paper's paths rest on a contact-calibrated surface, measured by the same arm's
+    # encoders, which absorbs the gears' error common to the window; only its variation
+    # along the circle is left. Referring the depth to the true surface instead would add
+    # that common offset, which no lab's cut carries.
+    path_s[:, 2] -= float(np.mean(_gear_offset_s(rig, truth, path_s)))
     path = truth.pose.apply(Points(Specimen, path_s))
     above = truth.pose.apply(Points(Specimen, path_s[:1] + np.array([0.0, 0.0, 1.0])))
-    rig = MujocoRig(MujocoConfig(), truth, seed, microscope=False)
     try:
         rig.arm.follow(above, 5.0)
         rig.spindle.set_running(True)

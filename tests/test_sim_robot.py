@@ -22,7 +22,13 @@ from biomill_hardware.mujoco.backend import (
     truth_of,
     workpiece_of,
 )
-from biomill_hardware.mujoco.robot import ARM_XML, TOOL_ROTATION_R, Kinematics, Servo
+from biomill_hardware.mujoco.robot import (
+    ARM_XML,
+    TOOL_ROTATION_R,
+    Kinematics,
+    Servo,
+    TransmissionError,
+)
 from biomill_hardware.mujoco.scene import WORKSPACE_CENTRE_R_MM, WORKSPACE_SIZE_MM, build_scene
 from biomill_hardware.specimens import make_specimen
 from biomill_hardware.specimens.truth import SpecimenTruth
@@ -101,6 +107,8 @@ def test_ik_respects_joint_limits_when_a_target_needs_more_feed() -> None:
 def test_servo_tracks_a_line_at_feed_speed(egg: SpecimenTruth) -> None:
     rig = MujocoRig(MujocoConfig(), egg, 0, material=ConstantForce(np.zeros(3)), microscope=False)
     eng = rig._engine
+    eng.servo.te = TransmissionError(np.zeros(eng.kin.nq), np.zeros(eng.kin.nq))  # servo alone
+    eng.servo.hold(eng.q_cmd)
     seen: list[np.ndarray] = []
     orig = eng._interact
 
@@ -119,6 +127,27 @@ def test_servo_tracks_a_line_at_feed_speed(egg: SpecimenTruth) -> None:
     off_line = np.linalg.norm(rel - (rel @ u)[:, None] * u, axis=1)
     assert off_line.max() < 0.005  # 5 um across the path while moving at 1 mm/s
     assert np.linalg.norm(rig.arm.tip().xyz[0] - end) < 0.005
+    rig.close()
+
+
+def test_gear_error_moves_the_burr_the_encoders_do_not_see(egg: SpecimenTruth) -> None:
+    rig = MujocoRig(MujocoConfig(), egg, 0, material=ConstantForce(np.zeros(3)), microscope=False)
+    eng = rig._engine
+    te = eng.servo.te
+    q = eng.servo.encoder_q
+    np.testing.assert_allclose(te.link(te.motor(eng.servo.q)), eng.servo.q, atol=1e-12)
+    reported = rig.arm.tip().xyz[0]
+    np.testing.assert_allclose(reported, eng.kin.burr_pose(q)[0] * 1000.0, atol=1e-9)
+    true = eng.burr_mm()
+    # bounded by sum |J_j| a_j (first order), and not zero: the gears' error is on
+    jac = eng.kin.jacobian(q)[:3] * 1000.0
+    bound = float(np.linalg.norm(jac, axis=0) @ te.amplitude_rad)
+    gap = float(np.linalg.norm(true - reported))
+    assert 1e-4 < gap < bound * 1.01
+    # it varies along a path: 5 mm away the gap differs (the error is not a fixed offset)
+    rig.arm.follow(Points(R, (reported + np.array([4.0, 3.0, 0.0]))[None]), 1.0)
+    gap2 = eng.burr_mm() - rig.arm.tip().xyz[0]
+    assert float(np.linalg.norm(gap2 - (true - reported))) > 0.005
     rig.close()
 
 

@@ -71,12 +71,12 @@ RUNOUT_MM = (0.010, 0.025)
 """Radial runout (eccentricity) of the spinning burr, uniform range (modelling choice in the
 range of dental/micro-drill handpiece specifications, tens of micrometres)."""
 
-LINE_LOAD_N_PER_MM = 3.0
+LINE_LOAD_N_PER_MM = 2.5
 """p: thrust per unit engaged chord of the burr (Kienzle-type line load with exponent 0, the
-ploughing regime: chip thickness per flute << edge radius). Calibrated to Table IV's
-depth-dependent mean error in the full MuJoCo world by scripts/calibrate_line_load.py
-(eggs 1000-1005, 2026-12-14: means 0.002 / 0.005 / 0.008 mm at 0.06 / 0.09 / 0.12 mm;
-the former 0.95 was fitted with a 30 N/mm servo stand-in that the stiffer servo replaced)."""
+ploughing regime: chip thickness per flute << edge radius). Fitted jointly with the arm's gear
+error (``biomill_hardware.mujoco.robot.TRANSMISSION_ERROR_RAD``) to Table IV's means and RMSEs
+in the full MuJoCo world by scripts/calibrate_line_load.py (eggs 1000-1005, 2026-12-15: means
+0.001 / 0.004 / 0.006 mm, RMSE 0.024 / 0.025 / 0.027 mm at 0.06 / 0.09 / 0.12 mm)."""
 
 PRESSURE_CV = 0.5
 PRESSURE_CORR_MM = 0.15

@@ -57,6 +57,7 @@ from biomill_hardware.mujoco.robot import (
     TOOL_ROTATION_R,
     Kinematics,
     Servo,
+    TransmissionError,
 )
 from biomill_hardware.mujoco.scene import (
     WORKSPACE_CENTRE_R_MM,
@@ -147,7 +148,7 @@ class _Engine:
         self.scene = build_scene(extras)
         self.model, self.data = self.scene.model, self.scene.data
         self.kin = Kinematics()
-        self.servo = Servo(self.model, self.data)
+        self.servo = Servo(self.model, self.data, TransmissionError.of_robot(self.kin.nq))
         self.nstep = max(1, round(config.control_dt_s / PHYSICS_DT_S))
         self.burr = self.model.site(BURR_SITE).id
         self.ft_site = self.model.site(FT_SITE).id
@@ -367,15 +368,16 @@ class MujocoArm(Arm):
         self._engine = engine
 
     def tip(self) -> Points[R]:
-        return Points(R, self._engine.burr_mm()[None])
+        return Points(R, self.pose().matrix[:3, 3][None])
 
     def pose(self) -> Transform[Tool, R]:
+        """From the joint encoders, as a robot controller reports it: it includes the servo's
+        yielding but not the gears' transmission error (``Servo.encoder_q``)."""
         e = self._engine
+        p, rot = e.kin.burr_pose(e.servo.encoder_q)
         m = np.eye(4)
-        rot = np.array(e.data.site_xmat[e.burr]).reshape(3, 3)
-        u, _, vt = np.linalg.svd(rot)  # re-orthonormalise MuJoCo's float rotation
-        m[:3, :3] = u @ vt
-        m[:3, 3] = e.burr_mm()
+        m[:3, :3] = rot
+        m[:3, 3] = p * 1000.0
         return Transform(Tool, R, m)
 
     def follow(self, path: Points[R], speed_mm_s: float, max_force_n: float = math.inf) -> None:
@@ -588,6 +590,12 @@ def _engine_of(rig: Rig) -> _Engine:
 def truth_of(rig: Rig) -> SpecimenTruth:
     """The specimen's hidden truth (evaluators and physics only; never give it to a plugin)."""
     return _engine_of(rig).truth
+
+
+def true_burr(rig: Rig) -> Points[R]:
+    """Where the burr centre really is: ``Arm.tip()`` plus the gears' transmission error that
+    the encoders do not see (docs/sim-robot.md); evaluators only."""
+    return Points(R, _engine_of(rig).burr_mm()[None])
 
 
 def workpiece_of(rig: Rig) -> Any:

@@ -7,6 +7,9 @@ Everything here is SI (metres, radians); the backend converts to the kernel's mi
 * ``Kinematics``: forward kinematics of the burr centre and damped-least-squares differential
   IK (Nakamura & Hanafusa 1986; Wampler 1986) for a fixed drill orientation, with joint
   limits respected by clamping and a null-space pull to a comfortable posture (Liegeois 1977).
+* ``TransmissionError``: the strain-wave gears' transmission error, the arm's own position
+  error: the link angle is the motor-side angle plus a small periodic error, and the joint
+  encoders (motor side) do not see it.
 * ``Servo``: the joint-space position servo. MuJoCo's position actuators (PD, gains in
   ``arm.xml``) run at the 1 kHz physics rate inside ``mujoco.mj_step(m, d, n)``; the commanded
   joint position carries the velocity feed-forward kv/kp * qdot_des, so the PD acts on both
@@ -50,6 +53,21 @@ READY_Q: FloatArray = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785, 0.0
 
 PHYSICS_DT_S = 0.001
 """1 kHz physics, the rate of the Panda's joint-level control loop (libfranka: 1 kHz)."""
+
+GEAR_RATIO = 100.0
+"""Strain-wave (harmonic drive) reduction of each hinge: 50-160 in Harmonic Drive's CSF/CSG
+series, 100 typical of light arms of the VS-050 and Panda class (**modelling choice**)."""
+
+TRANSMISSION_ERROR_RAD = 1.2e-4
+"""Amplitude of each hinge's transmission error (rad at the output). Harmonic Drive's
+catalogues bound the transmission accuracy (peak-to-peak over an output turn) at about
+1-1.5 arc-minutes, i.e. an amplitude of at most ~1.5-2e-4 rad; the value here is the one number
+fitted to Table IV's point-wise depth RMSE (``scripts/calibrate_line_load.py``, eggs
+1000-1005), inside that bound. Details and the fit: docs/sim-world.md section 4."""
+
+ROBOT_SEED = 0x5E050
+"""The one simulated robot's gears: the phases of its transmission errors are fixed for every
+rig, as one lab's robot is the same across specimens."""
 
 
 @dataclass(frozen=True)
@@ -216,6 +234,40 @@ class Kinematics:
         return q
 
 
+@dataclass(frozen=True)
+class TransmissionError:
+    """delta(q) = a sin(2 N q + phi) per hinge: the dominant strain-wave gear error, twice per
+    wave-generator (motor) turn, N the reduction (Tuttle & Seering 1996; Ghorbel et al. 1998).
+    ``link(q_m) = q_m + delta(q_m)`` is where the link is when the motor side is at ``q_m``;
+    ``motor(q_l)`` inverts it (|d delta / dq| = 2 N a << 1, so a fixed point converges)."""
+
+    amplitude_rad: FloatArray
+    phase_rad: FloatArray
+    ratio: float = GEAR_RATIO
+
+    @classmethod
+    def of_robot(cls, nq: int) -> TransmissionError:
+        """The simulated robot's gears (``TRANSMISSION_ERROR_RAD`` read at call time, so the
+        calibration script can try values)."""
+        rng = np.random.default_rng(ROBOT_SEED)
+        a = np.full(nq, TRANSMISSION_ERROR_RAD)
+        a[-1] = 0.0  # the prismatic feed: a ball screw's lead error over 10 mm is ~1 um
+        return cls(a, rng.uniform(0.0, 2.0 * math.pi, nq))
+
+    def delta(self, q: FloatArray) -> FloatArray:
+        out: FloatArray = self.amplitude_rad * np.sin(2.0 * self.ratio * q + self.phase_rad)
+        return out
+
+    def link(self, q_motor: FloatArray) -> FloatArray:
+        return q_motor + self.delta(q_motor)
+
+    def motor(self, q_link: FloatArray) -> FloatArray:
+        q = q_link - self.delta(q_link)
+        for _ in range(3):
+            q = q_link - self.delta(q)
+        return q
+
+
 def _unobserved_stages(model: mujoco.MjModel) -> int:
     """MuJoCo disable flags for stages that cannot change the dynamics of ``model``: the
     sensor stage when every sensor is memoryless (no delay, interval, history or plugin: its
@@ -249,9 +301,13 @@ class Servo:
     Joints and actuators are looked up by name, so a scene may add other bodies.
     ``command(q_des, qd_des)`` sets the position actuators' targets; ``run(n)`` advances the
     physics ``n`` steps of 1 ms in one C call (Python stays out of the 1 kHz loop).
+    Joint positions given and read (``q_des``, ``hold``, ``encoder_q``) are the motor-side
+    (encoder) angles; ``te`` maps them to the link angles the physics integrates (``q``).
     """
 
-    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+    def __init__(
+        self, model: mujoco.MjModel, data: mujoco.MjData, te: TransmissionError | None = None
+    ) -> None:
         self.model = model
         self.data = data
         jid = [model.joint(n).id for n in ARM_JOINTS]
@@ -267,6 +323,7 @@ class Servo:
         if abs(model.opt.timestep - PHYSICS_DT_S) > 1e-12:
             raise HardwareFault(f"physics must run at 1 kHz, model has dt={model.opt.timestep}")
         self._ff: FloatArray = self.kv / self.kp
+        self.te = te or TransmissionError(np.zeros(self.nq), np.zeros(self.nq))
         self._inner_flags = _unobserved_stages(model)
 
     def _step_inner(self, nstep: int) -> None:
@@ -279,15 +336,18 @@ class Servo:
             opt.disableflags = flags
 
     def hold(self, q: FloatArray) -> None:
-        """Place the arm at rest at ``q`` and command it to stay there."""
-        self.data.qpos[self.qadr] = q
+        """Place the arm at rest with its encoders at ``q`` and command it to stay there."""
+        q_link = self.te.link(q)
+        self.data.qpos[self.qadr] = q_link
         self.data.qvel[self.vadr] = 0.0
-        self.data.ctrl[self.aid] = q
+        self.data.ctrl[self.aid] = q_link
         mujoco.mj_forward(self.model, self.data)
 
     def command(self, q_des: FloatArray, qd_des: FloatArray | None = None) -> None:
-        """Target ``q_des``; with ``qd_des`` the target carries the feed-forward kv/kp*qd."""
-        target = q_des if qd_des is None else q_des + self._ff * qd_des
+        """Target encoder angles ``q_des``; with ``qd_des`` the target carries the
+        feed-forward kv/kp*qd."""
+        q_link = self.te.link(q_des)
+        target = q_link if qd_des is None else q_link + self._ff * qd_des
         self.data.ctrl[self.aid] = np.minimum(np.maximum(target, self._ctrl_lo), self._ctrl_hi)
 
     def run(self, nstep: int) -> None:
@@ -304,5 +364,11 @@ class Servo:
 
     @property
     def q(self) -> FloatArray:
+        """The link angles (physics; what a link-side encoder would read)."""
         out: FloatArray = np.array(self.data.qpos[self.qadr])
         return out
+
+    @property
+    def encoder_q(self) -> FloatArray:
+        """The motor-side encoders' reading: the link angles without the gears' error."""
+        return self.te.motor(self.q)

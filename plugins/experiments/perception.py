@@ -133,7 +133,7 @@ def run_egg(seed: int, c: PerceptionExperimentConfig) -> list[StateRecord]:
     """All boundary states of one egg, probed through the MuJoCo rig."""
     from biomill_hardware.material import Workpiece
     from biomill_hardware.material.params import BURR_RADIUS_MM
-    from biomill_hardware.mujoco.backend import MujocoConfig, MujocoRig, workpiece_of
+    from biomill_hardware.mujoco.backend import MujocoConfig, MujocoRig, true_burr, workpiece_of
     from biomill_hardware.mujoco.scene import WORKSPACE_CENTRE_R_MM
     from biomill_hardware.specimens import make_specimen
 
@@ -186,6 +186,8 @@ def run_egg(seed: int, c: PerceptionExperimentConfig) -> list[StateRecord]:
                 # move quickly to just above the next location; the approach does the rest
                 above = p_r + (burr + c.approach_offset_mm + 0.3) * n_r
                 rig.arm.follow(Points(R, above[None]), 2.0)
+                # the evaluator places the probe: it knows where the gears put the burr
+                p_r = p_r - (true_burr(rig).xyz[0] - rig.arm.tip().xyz[0])
                 contact = approach(
                     rig, Points(R, p_r[None]), normal, c.approach_offset_mm, burr, settings
                 )

@@ -11,7 +11,7 @@ from biomill_core.arrays import FloatArray
 from biomill_core.errors import InputError
 from biomill_core.interfaces import Rig
 from biomill_hardware.mujoco import microscope
-from biomill_hardware.mujoco.backend import MujocoRig, true_mi_to_r, truth_of
+from biomill_hardware.mujoco.backend import MujocoRig, true_burr, true_mi_to_r, truth_of
 from biomill_hardware.specimens.truth import SpecimenTruth
 
 
@@ -69,7 +69,7 @@ def true_tip_pixels(rig: Rig) -> tuple[FloatArray, FloatArray, FloatArray]:
     if handles is None:
         raise InputError("true_tip_pixels needs a MuJoCo rig with its microscope")
     cam = microscope.true_camera_model(handles)
-    p_mi = true_mi_to_r(rig).inverse().apply(rig.arm.tip()).xyz
+    p_mi = true_mi_to_r(rig).inverse().apply(true_burr(rig)).xyz
     uv_l, _ = cv2.projectPoints(p_mi, np.zeros(3), np.zeros(3), cam.left.k, cam.left.dist)
     rl = cam.right_from_left.matrix
     uv_r, _ = cv2.projectPoints(

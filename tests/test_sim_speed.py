@@ -90,7 +90,8 @@ def test_compiled_envelope_matches_the_numpy_reference() -> None:
         want = capsule_lower_envelope(x, x, p0, p1, 0.5)
         # beta = 0 (rigid) and an inner boundary far below: top becomes min(top, env)
         top = np.full((61, 61), 10.0)
-        lift, _, _, _ = mill_box(x, x, top, np.full((61, 61), -10.0), p0, p1, 0.5, 0.0)
+        ones = np.ones((61, 61))
+        lift, _, _, _ = mill_box(x, x, top, np.full((61, 61), -10.0), ones, p0, p1, 0.5, 0.0)
         assert lift == 0.0
         got = np.where(top < 10.0, top, np.inf)
         assert np.array_equal(np.isinf(got), np.isinf(want))

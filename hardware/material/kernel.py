@@ -97,13 +97,17 @@ def mill_box(
     y: FloatArray,
     top: FloatArray,
     inner: FloatArray,
+    press: FloatArray,
     p0: FloatArray,
     p1: FloatArray,
     r_cut: float,
     beta: float,
 ) -> tuple[float, int, float, float]:
     """Cut the box as ``Workpiece.mill`` documents: ``top`` (a view into the height field)
-    is lowered in place to min(top, env + lift); ``beta`` is k_line * compliance. Returns
+    is lowered in place to min(top, env + lift); ``beta`` is k_line * compliance for unit
+    resistance, scaled by the mean of ``press`` (the resistance field h) over the engaged
+    cells, weighted as the axial pressure is (a cutting force integrates over its contact,
+    so it sees h averaged over the engaged arc, not at one point). Returns
     (lift, removed shell cells, summed removed shell height in mm, overcut in mm: the largest
     inner - (env + lift) over covered cells, -inf if none)."""
     ny, nx = top.shape
@@ -114,6 +118,7 @@ def mill_box(
     env_min = np.inf
     axial_all = 0.0
     axial_borne = 0.0
+    h_sum = 0.0
     for j in range(ny):
         for i in range(nx):
             e = env[j, i]
@@ -125,6 +130,7 @@ def mill_box(
                 # sphere; it is borne only where the sphere's surface lies inside the shell,
                 # not in the void under a milled-through floor
                 axial_all += rise[j, i]
+                h_sum += rise[j, i] * press[j, i]
                 if e > inner[j, i]:
                     axial_borne += rise[j, i]
                 if t > inner[j, i] and t > top_engaged:
@@ -134,7 +140,8 @@ def mill_box(
         # quasi-static equilibrium: the thrust of the engaged depth d0 - lift deflects tool,
         # structure (and servo) by exactly lift; it falls by the share no longer borne
         borne = axial_borne / axial_all if axial_all > 0.0 else 1.0
-        lift = deflection(min(top_engaged - env_min, r_cut), r_cut, beta * borne)
+        h = h_sum / axial_all if axial_all > 0.0 else 1.0
+        lift = deflection(min(top_engaged - env_min, r_cut), r_cut, beta * h * borne)
     removed = 0
     height = 0.0
     overcut = -np.inf
@@ -265,9 +272,17 @@ def mill_segment(
     iy, ix = cell_of(x[0], y[0], cell, nx, ny, p1[0], p1[1])
     k_s = local_stiffness(outer, inner, iy, ix, k_b, site_t)
     compliance = base_compliance + 1.0 / k_s
-    beta = line_load * pressure[iy, ix] * 2.0 * compliance
+    beta = line_load * 2.0 * compliance
     lift, removed, height, overcut = mill_box(
-        x[i0:i1], y[j0:j1], top[j0:j1, i0:i1], inner[j0:j1, i0:i1], p0, p1, r_cut, beta
+        x[i0:i1],
+        y[j0:j1],
+        top[j0:j1, i0:i1],
+        inner[j0:j1, i0:i1],
+        pressure[j0:j1, i0:i1],
+        p0,
+        p1,
+        r_cut,
+        beta,
     )
     # thrust: line load x engaged chord x local resistance (Kienzle-type, exponent 0)
     f_n = lift / compliance if removed > 0 else 0.0
@@ -301,7 +316,9 @@ def kernel_throughput(seconds: float = 0.5, cell_mm: float = 0.02) -> tuple[floa
     inner = top - 0.32
     z = r - 0.1
     step = 0.005 / 3.0  # 5 um of arc on the 3 mm circle
-    mill_box(axis[:2], axis[:2], top[:2, :2], inner[:2, :2], np.zeros(3), np.ones(3), r, 0.05)
+    ones = np.ones((n, n))
+    args = (np.zeros(3), np.ones(3), r, 0.05)
+    mill_box(axis[:2], axis[:2], top[:2, :2], inner[:2, :2], ones[:2, :2], *args)
     top[:2, :2] = 0.0  # the call above compiles the strided-view variant outside the timing
     cells = 0
     spent = 0.0
@@ -317,7 +334,7 @@ def kernel_throughput(seconds: float = 0.5, cell_mm: float = 0.02) -> tuple[floa
         x, y = axis[i0:i1], axis[j0:j1]
         box, box_inner = top[j0:j1, i0:i1], inner[j0:j1, i0:i1]
         t0 = time.process_time()
-        mill_box(x, y, box, box_inner, p0, p1, r, 0.05)
+        mill_box(x, y, box, box_inner, ones[: len(y), : len(x)], p0, p1, r, 0.05)
         spent += time.process_time() - t0
         cells += box.size
         k += 1

@@ -202,6 +202,75 @@ def refinement_target(
     return target
 
 
+@dataclass(frozen=True)
+class WindowQuadric:
+    """z = f(x, y), a quadric in the window's frame ({R} origin ``centre``, axes ``basis``
+    with z along the mean path normal), least-squares fitted to the planned path's heights
+    and, weighted by ``slope_weight``, its slopes (from the normals). The window's surface is
+    smooth at this scale, so the fit averages out the per-point reconstruction noise of the
+    path, normals included."""
+
+    centre: FloatArray
+    basis: FloatArray
+    q: FloatArray
+
+    @classmethod
+    def fit(cls, points: FloatArray, normals: FloatArray, slope_weight: float) -> WindowQuadric:
+        centre = points.mean(axis=0)
+        nbar = normals.mean(axis=0)
+        nbar /= float(np.linalg.norm(nbar))
+        helper = np.array([1.0, 0.0, 0.0]) if abs(nbar[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        ex = np.cross(nbar, helper)
+        ex /= float(np.linalg.norm(ex))
+        ey = np.cross(nbar, ex)
+        basis = np.stack([ex, ey, nbar], axis=1)
+        x, y, z = ((points - centre) @ basis).T
+        nl = normals @ basis
+        one, zero = np.ones_like(x), np.zeros_like(x)
+        w = slope_weight
+        a = np.vstack(
+            [
+                np.column_stack([x * x, x * y, y * y, x, y, one]),
+                w * np.column_stack([2 * x, y, zero, one, zero, zero]),
+                w * np.column_stack([zero, x, 2 * y, zero, one, zero]),
+            ]
+        )
+        b = np.concatenate([z, -w * nl[:, 0] / nl[:, 2], -w * nl[:, 1] / nl[:, 2]])
+        return cls(centre, basis, np.linalg.lstsq(a, b, rcond=None)[0])
+
+    def local(self, xyz: FloatArray) -> FloatArray:
+        out: FloatArray = (np.atleast_2d(xyz) - self.centre) @ self.basis
+        return out
+
+    def _f(self, u: FloatArray, v: FloatArray) -> FloatArray:
+        q = self.q
+        out: FloatArray = q[0] * u * u + q[1] * u * v + q[2] * v * v + q[3] * u + q[4] * v + q[5]
+        return out
+
+    def height_off(self, xyz: FloatArray) -> FloatArray:
+        """How far each point ({R}) lies above the quadric along the window's axis."""
+        loc = self.local(xyz)
+        out: FloatArray = loc[:, 2] - self._f(loc[:, 0], loc[:, 1])
+        return out
+
+    def project(self, xyz: FloatArray) -> FloatArray:
+        """The quadric's point under (or over) each point, along the window's axis ({R})."""
+        loc = self.local(xyz)
+        loc[:, 2] = self._f(loc[:, 0], loc[:, 1])
+        out: FloatArray = loc @ self.basis.T + self.centre
+        return out
+
+    def normal(self, xyz: FloatArray) -> FloatArray:
+        """Unit outward normals ({R}) of the quadric at the points' (x, y)."""
+        loc = self.local(xyz)
+        u, v, q = loc[:, 0], loc[:, 1], self.q
+        n = np.column_stack([-(2 * q[0] * u + q[1] * v + q[3]), -(q[1] * u + 2 * q[2] * v + q[4])])
+        n = np.column_stack([n, np.ones(len(u))])
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        out: FloatArray = n @ self.basis.T
+        return out
+
+
 def surface_offsets(
     points: FloatArray,
     normals: FloatArray,
@@ -213,44 +282,15 @@ def surface_offsets(
 ) -> FloatArray:
     """Measured-minus-planned surface height at every path point (mm, along the mean normal).
 
-    A quadric z = f(x, y) in the window's frame is fitted to the planned path's heights and
-    slopes (from its normals). The planned path's residual r(p) = p - f(p) is reconstruction
+    The planned path's residual r(p) = p - f(p) off its ``WindowQuadric`` f is reconstruction
     error where the specimen is smooth; the contacts s_k show how far the real surface lies
     off the quadric, t_k = s_k - f(s_k). t is interpolated along the path (periodically when
     closed) and Hanning-smoothed (``window`` points), and the offset is t(p) - r(p).
     """
     if len(probe_idx) != len(contacts) or len(probe_idx) < 2:
         raise InputError("surface_offsets: one contact per probe index, at least 2")
-    centre = points.mean(axis=0)
-    nbar = normals.mean(axis=0)
-    nbar /= float(np.linalg.norm(nbar))
-    helper = np.array([1.0, 0.0, 0.0]) if abs(nbar[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    ex = np.cross(nbar, helper)
-    ex /= float(np.linalg.norm(ex))
-    ey = np.cross(nbar, ex)
-    basis = np.stack([ex, ey, nbar], axis=1)
-    local = (points - centre) @ basis
-    nl = normals @ basis
-    x, y, z = local.T
-    one, zero = np.ones_like(x), np.zeros_like(x)
-    w = slope_weight
-    a = np.vstack(
-        [
-            np.column_stack([x * x, x * y, y * y, x, y, one]),
-            w * np.column_stack([2 * x, y, zero, one, zero, zero]),
-            w * np.column_stack([zero, x, 2 * y, zero, one, zero]),
-        ]
-    )
-    b = np.concatenate([z, -w * nl[:, 0] / nl[:, 2], -w * nl[:, 1] / nl[:, 2]])
-    q = np.linalg.lstsq(a, b, rcond=None)[0]
-
-    def off_quadric(xyz: FloatArray) -> FloatArray:
-        u, v = xyz[:, 0], xyz[:, 1]
-        fit = q[0] * u * u + q[1] * u * v + q[2] * v * v + q[3] * u + q[4] * v + q[5]
-        out: FloatArray = xyz[:, 2] - fit
-        return out
-
-    t = off_quadric((contacts - centre) @ basis)
+    quad = WindowQuadric.fit(points, normals, slope_weight)
+    t = quad.height_off(contacts)
     n_path = len(points)
     order = np.argsort(probe_idx)
     idx = np.asarray(probe_idx, dtype=float)[order]
@@ -263,7 +303,7 @@ def surface_offsets(
         smooth: FloatArray = convolve1d(prof, wnd, mode="wrap")
     else:
         smooth = convolve1d(np.interp(grid, idx, val), wnd, mode="nearest")
-    offset: FloatArray = smooth - off_quadric(local)
+    offset: FloatArray = smooth - quad.height_off(points)
     return offset
 
 
@@ -360,25 +400,29 @@ class StateAdaptive(MillingController):
         c, plan = self.config, ctx.plan
         path = plan.surface_path
         centroid = path.points.xyz.mean(axis=0)
+        # Probe points and directions come from the window's quadric, not from single path
+        # points: a path normal tilted by reconstruction noise (~10 deg seen) puts a point
+        # 0.8 mm inward ~0.15 mm off the surface, beyond the contact search.
+        quad = WindowQuadric.fit(path.points.xyz, path.normals.uvw, c.surface_slope_weight)
         fresh = []
         previous = {p.path_index: p for p in ctx.probes}
         for i in probe_indices(len(path), c.n_probes):
             if ctx.gamma_by_index.get(i, 0.0) >= c.gamma_th:
                 continue  # penetrated earlier: keep its Gamma_i, do not probe again
-            p, n = path.points.xyz[i], path.normals.uvw[i]
-            normal = Directions(R, n[None])
+            p = path.points.xyz[i]
+            inward = centroid - p
+            inward -= (inward @ quad.basis[:, 2]) * quad.basis[:, 2]
+            inward /= max(float(np.linalg.norm(inward)), 1e-9)
+            # The probe point sits on the remaining structure: the milled depth there is 0.
+            at = quad.project((p + c.probe_inset_mm * inward)[None])
+            normal = Directions(R, quad.normal(at))
             before = previous.get(i)
             if before is not None:
                 # The probe point lies clear of the groove, so its surface has not moved since
                 # the last contact there: approach it from just above that contact.
                 nominal, offset = before.location, c.reprobe_offset_mm
             else:
-                inward = centroid - p
-                inward -= (inward @ n) * n
-                inward /= max(float(np.linalg.norm(inward)), 1e-9)
-                # The probe point sits on the remaining structure: the milled depth there is 0.
-                nominal = Points(R, (p + c.probe_inset_mm * inward)[None])
-                offset = c.approach_offset_mm
+                nominal, offset = Points(R, at), c.approach_offset_mm
             contact = approach(rig, nominal, normal, offset, plan.burr_radius_mm, c.contact)
             resp = probe(rig, contact, normal, c.probe_depth_mm, i, c.probing)
             rec.curve(f"perception/probe_{i}", resp.displacement_mm.tolist(), resp.force_n.tolist())

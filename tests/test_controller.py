@@ -19,13 +19,16 @@ from biomill_plugins.controllers.open_loop import OpenLoopControl, OpenLoopContr
 from biomill_plugins.controllers.state_adaptive import (
     StateAdaptive,
     StateAdaptiveConfig,
+    WindowQuadric,
     g1,
     g2,
     g3,
     g4,
+    probe_indices,
     refinement_target,
     segment_of,
     surface_offsets,
+    survey_offsets,
 )
 from biomill_plugins.perception.stiffness import RelativeConfig, RelativeStiffness
 from biomill_plugins.recorders import NullRecorder
@@ -113,7 +116,7 @@ class ShellRig(FakeRig):
         tip = self._arm._tip
         pressed = max(0.0, R_D - tip[2])
         f = 0.0
-        if pressed > 0 and np.linalg.norm(tip[:2]) < 1.9:  # the flap inside the groove
+        if pressed > 0 and np.linalg.norm(tip[:2]) < 2.6:  # the shell, out past the groove
             i = int(np.argmin(np.linalg.norm(self.path[:, :2] - tip[:2], axis=1)))
             soft = self.through()[i]
             f = self.k_b * min(pressed, self.knee) + (self.k_t if soft else self.k_b) * max(
@@ -195,7 +198,9 @@ def test_later_cycles_reprobe_from_the_previous_contact(monkeypatch: pytest.Monk
     cfg = StateAdaptiveConfig(n_probes=8, refine_step_mm=0.02)
     states = _run(rig, cfg)
     assert states.count(MillingState.PERC) >= 2
-    first, later = calls[:8], calls[8:]
+    survey = cfg.surface_survey_points  # the path survey before S_open comes first
+    assert all(o == cfg.survey_offset_mm for o, _ in calls[:survey])
+    first, later = calls[survey : survey + 8], calls[survey + 8 :]
     assert later and all(o == cfg.approach_offset_mm for o, _ in first)
     # Later approaches start just above the contact found before (the surface z = 0).
     assert all(o == cfg.reprobe_offset_mm for o, _ in later)
@@ -275,8 +280,8 @@ def test_milling_force_over_the_limit_is_a_fault() -> None:
         return Wrench(np.array([0.0, 0.0, -12.0]), np.zeros(3), 0.0)
 
     rig._ft.read = hard_read  # type: ignore[method-assign]
-    with pytest.raises(HardwareFault, match="over the limit"):
-        _run(rig, StateAdaptiveConfig())
+    with pytest.raises(HardwareFault, match="over the limit"):  # the guarded milling move
+        _run(rig, StateAdaptiveConfig(surface_survey_points=0))
 
 
 def test_open_loop_baseline_mills_to_the_prior_and_stops() -> None:
@@ -288,3 +293,34 @@ def test_open_loop_baseline_mills_to_the_prior_and_stops() -> None:
     assert ctx.states == [MillingState.OPEN, MillingState.TERM]
     np.testing.assert_allclose(rig.milled, 0.30, atol=1e-9)
     assert not rig.through().any()  # 0.30 of a 0.34 shell: incomplete, as the paper found
+
+
+def test_survey_offsets_recover_a_surface_wave_between_contacts() -> None:
+    a = np.linspace(0, 2 * np.pi, 160, endpoint=False)
+    planned = np.c_[3.0 * np.cos(a), 3.0 * np.sin(a), np.zeros(160)]
+    normals = np.tile([0.0, 0.0, 1.0], (160, 1))
+    wave = 0.02 * np.cos(3 * a)  # the real surface lies this far above the planned one
+    idx = probe_indices(160, 24)
+    contacts = planned[idx] + wave[idx, None] * normals[idx]
+    off = survey_offsets(planned, normals, idx, contacts, True, 5)
+    np.testing.assert_allclose(off[idx], wave[idx], atol=0.002)
+    assert np.max(np.abs(off - wave)) < 0.1 * np.max(np.abs(wave))
+
+
+def test_window_quadric_places_points_and_normals_on_a_cap() -> None:
+    a = np.linspace(0, 2 * np.pi, 160, endpoint=False)
+    x, y = 3.0 * np.cos(a), 3.0 * np.sin(a)
+    z = -(x**2 + y**2) / 40 + 0.05 * x + 2.0
+    grad = np.c_[-x / 20 + 0.05, -y / 20]
+    normals = np.c_[-grad, np.ones(160)]
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    quad = WindowQuadric.fit(np.c_[x, y, z], normals, 1.0)
+    inside = np.array([[0.8, -0.5, 5.0], [-1.2, 0.4, -3.0]])
+    on = quad.project(inside)
+    want_z = -(on[:, 0] ** 2 + on[:, 1] ** 2) / 40 + 0.05 * on[:, 0] + 2.0
+    # the fit is a graph over the tilted window frame, the cap one over {R}: close, not equal
+    np.testing.assert_allclose(on[:, 2], want_z, atol=1e-3)
+    n = quad.normal(on)
+    g = np.c_[-on[:, 0] / 20 + 0.05, -on[:, 1] / 20]
+    want_n = np.c_[-g, np.ones(2)] / np.linalg.norm(np.c_[-g, np.ones(2)], axis=1, keepdims=True)
+    np.testing.assert_allclose(n, want_n, atol=2e-3)

@@ -95,8 +95,15 @@ class StateAdaptiveConfig:
     # perception's contacts measured, not to the reconstructed one.
     surface_correction: bool = True
     surface_slope_weight: float = 1.0  # weight of the path normals in the local quadric fit
-    max_surface_offset_mm: float = 0.1  # a larger measured offset is clipped (bad contact)
+    max_surface_offset_mm: float = 0.15  # a larger measured offset is clipped (bad contact)
     surface_smoothing_points: int = 25  # Hanning window over the contacts' interpolated offsets
+    # Our extension: before S_open, touch the planned surface at this many path points and
+    # refer every depth, open-loop layers included, to the contacts (0: use the first
+    # perception's inset contacts instead). The arm's gear error varies over millimetres
+    # and the inset points (0.8 mm inward) do not see the path's share of it.
+    surface_survey_points: int = 48  # ~0.4 mm apart on the 3 mm circle
+    survey_offset_mm: float = 0.12  # Delta d_c of the survey contacts
+    survey_smoothing_points: int = 3  # Hanning window over the survey's interpolated offsets
     spark_out_passes: int = 1  # repeats of each refinement pass at the same target
 
     def __post_init__(self) -> None:
@@ -119,6 +126,16 @@ class StateAdaptiveConfig:
             raise ValueError(
                 "surface_smoothing_points must be odd and >= 1, "
                 f"got {self.surface_smoothing_points}"
+            )
+        if self.surface_survey_points < 0 or self.surface_survey_points == 1:
+            raise ValueError(
+                f"surface_survey_points must be 0 or >= 2, got {self.surface_survey_points}"
+            )
+        if self.survey_offset_mm <= 0:
+            raise ValueError(f"survey_offset_mm must be > 0, got {self.survey_offset_mm}")
+        if self.survey_smoothing_points < 1 or self.survey_smoothing_points % 2 == 0:
+            raise ValueError(
+                f"survey_smoothing_points must be odd and >= 1, got {self.survey_smoothing_points}"
             )
         if self.spark_out_passes < 0:
             raise ValueError(f"spark_out_passes must be >= 0, got {self.spark_out_passes}")
@@ -307,6 +324,36 @@ def surface_offsets(
     return offset
 
 
+def survey_offsets(
+    planned: FloatArray,
+    normals: FloatArray,
+    survey_idx: list[int],
+    contacts: FloatArray,
+    closed: bool,
+    window: int,
+) -> FloatArray:
+    """Measured-minus-planned surface height (mm, along each path normal) at every path point,
+    from contacts ``contacts`` (K, 3) touched at the path points ``survey_idx``: the height
+    differences there, interpolated along the path (periodically when closed) and
+    Hanning-smoothed over ``window`` points."""
+    if len(survey_idx) != len(contacts) or len(survey_idx) < 2:
+        raise InputError("survey_offsets: one contact per survey index, at least 2")
+    idx = np.asarray(survey_idx)
+    val = np.einsum("ij,ij->i", contacts - planned[idx], normals[idx])
+    order = np.argsort(idx)
+    i_s, v_s = idx[order].astype(float), val[order]
+    n_path = len(planned)
+    grid = np.arange(n_path, dtype=float)
+    wnd = np.hanning(window + 2)[1:-1]
+    wnd /= wnd.sum()
+    if closed:
+        prof = np.interp(grid, np.r_[i_s - n_path, i_s, i_s + n_path], np.r_[v_s, v_s, v_s])
+        out: FloatArray = convolve1d(prof, wnd, mode="wrap")
+    else:
+        out = convolve1d(np.interp(grid, i_s, v_s), wnd, mode="nearest")
+    return out
+
+
 def uncertainty(
     c: StateAdaptiveConfig, plan: MillingPlan, depth: FloatArray, b: BoundaryEstimate | None
 ) -> Uncertainty:
@@ -340,7 +387,7 @@ class StateAdaptive(MillingController):
     ) -> None:
         before = context.state
         if before is MillingState.OPEN:
-            self._open(context, rig)
+            self._open(context, rig, recorder)
         elif before is MillingState.PERC:
             self._perceive(context, rig, perceiver, recorder)
         elif before is MillingState.REFI:
@@ -349,14 +396,21 @@ class StateAdaptive(MillingController):
         self._log(context, recorder)
 
     # S_open ---------------------------------------------------------------------------
-    def _open(self, ctx: ControlContext, rig: Rig) -> None:
+    def _open(self, ctx: ControlContext, rig: Rig, rec: Recorder) -> None:
         plan, c = ctx.plan, self.config
         assert plan.tau_layer is not None and plan.layer_depths_mm is not None
+        if ctx.layer == 0 and c.surface_correction and c.surface_survey_points >= 2:
+            self._survey(ctx, rig, rec)
         j = ctx.layer
         layer = plan.tau_layer == j
         if np.any(layer):
             rig.spindle.set_running(True)
-            self._mill(ctx, rig, plan.tau_open.xyz[layer], plan.tau_index[layer])
+            pts = plan.tau_open.xyz[layer]
+            idx = plan.tau_index[layer]
+            if ctx.surface_offset_mm is not None:
+                # the layers' depths, like every later one, below the measured surface
+                pts = pts + ctx.surface_offset_mm[idx, None] * plan.surface_path.normals.uvw[idx]
+            self._mill(ctx, rig, pts, idx)
         ctx.depth_mm = np.maximum(ctx.depth_mm, plan.layer_depths_mm[j])
         ctx.layer += 1
         u = uncertainty(c, plan, ctx.depth_mm, None)
@@ -365,6 +419,38 @@ class StateAdaptive(MillingController):
         done = ctx.layer >= plan.layer_depths_mm.shape[0]
         if g1(plan.thickness.depths_mm, ctx.depth_mm, margin) or done:
             ctx.enter(MillingState.PERC)
+
+    def _survey(self, ctx: ControlContext, rig: Rig, rec: Recorder) -> None:
+        """Touch the planned surface at ``surface_survey_points`` path points (spindle off)
+        and keep the measured-minus-planned heights as the surface offsets."""
+        c, plan = self.config, ctx.plan
+        path = plan.surface_path
+        rig.spindle.set_running(False)
+        idx = probe_indices(len(path), c.surface_survey_points)
+        found = []
+        for i in idx:
+            p, n = path.points.xyz[i], path.normals.uvw[i]
+            contact = approach(
+                rig,
+                Points(R, p[None]),
+                Directions(R, n[None]),
+                c.survey_offset_mm,
+                plan.burr_radius_mm,
+                c.contact,
+            )
+            found.append(contact.surface_point.xyz[0])
+        off = survey_offsets(
+            path.points.xyz,
+            path.normals.uvw,
+            idx,
+            np.array(found),
+            path.closed,
+            c.survey_smoothing_points,
+        )
+        ctx.surface_offset_mm = np.clip(off, -c.max_surface_offset_mm, c.max_surface_offset_mm)
+        rec.curve(
+            "perception/surface_offset_mm", list(range(len(off))), ctx.surface_offset_mm.tolist()
+        )
 
     # S_perc ---------------------------------------------------------------------------
     def _perceive(

@@ -45,12 +45,18 @@ class OpenLoopConfig:
     initial_margin_mm: float = 0.05  # Delta d_p^0: material left above the predicted boundary
     layers: int = 4  # M
     spacing_mm: float = 0.02  # tau_open sample spacing
-    neighbours: int = 64  # surface points for each local plane (~0.3 mm radius at 0.04 mm)
+    # Surface points for each local quadric (~1 mm radius at 0.04 mm spacing). Over 0.3 mm
+    # (64 points) the reconstruction's noise tilted a local plane by up to ~20 deg and left
+    # ~10 um of height noise along the path (egg 3000); a tilted normal moves the burr's depth
+    # by (r_d - d)(1 - cos) and its bottom laterally by (r_d - d) sin.
+    neighbours: int = 640
     max_lateral_gap_mm: float = 1.0  # no reconstructed point this close: refuse to guess
 
     def __post_init__(self) -> None:
         if self.layers < 1:
             raise ValueError(f"layers must be >= 1, got {self.layers}")
+        if self.neighbours < 6:
+            raise ValueError(f"neighbours must be >= 6 (a quadric), got {self.neighbours}")
         if min(self.burr_radius_mm, self.spacing_mm, self.max_lateral_gap_mm) <= 0:
             raise ValueError("burr_radius_mm, spacing_mm and max_lateral_gap_mm must be > 0")
         if self.safety_mm < 0 or self.initial_margin_mm < 0:
@@ -60,9 +66,10 @@ class OpenLoopConfig:
 def project_longitudinal(
     path: Points[Mi], surface: SurfaceMap[Mi], k: int, max_gap_mm: float
 ) -> tuple[Points[Mi], Directions[Mi]]:
-    """Move each point along the optical axis onto X_surf, keeping its (x, y)."""
-    xy = surface.points.xyz[:, :2]
-    tree = cKDTree(xy)
+    """Move each point along the optical axis onto X_surf, keeping its (x, y): a weighted
+    local quadric z = a + b dx + c dy + d dx^2 + e dx dy + f dy^2 through its ``k`` nearest
+    surface points (by x, y), evaluated at the point; its normal (b, c, -1) faces the camera."""
+    tree = cKDTree(surface.points.xyz[:, :2])
     k = min(k, len(surface))
     dist_raw, idx_raw = tree.query(path.xyz[:, :2], k=[*range(1, k + 1)])
     dist = np.asarray(dist_raw, dtype=np.float64).reshape(len(path), k)
@@ -76,21 +83,17 @@ def project_longitudinal(
         )
     w = 1.0 / np.maximum(dist, 1e-6)
     w /= w.sum(axis=1, keepdims=True)
-    # A weighted local plane z = a + b dx + c dy through the neighbours, evaluated at the
-    # point itself: exact on planes, second-order on curved surfaces (IDW alone is not).
     nb = surface.points.xyz[idx]
-    d = nb[:, :, :2] - path.xyz[:, None, :2]
-    a = np.concatenate([np.ones((*d.shape[:2], 1)), d], axis=2)
-    ata = np.einsum("nk,nki,nkj->nij", w, a, a) + 1e-12 * np.eye(3)
+    dx = nb[:, :, 0] - path.xyz[:, None, 0]
+    dy = nb[:, :, 1] - path.xyz[:, None, 1]
+    a = np.stack([np.ones_like(dx), dx, dy, dx * dx, dx * dy, dy * dy], axis=2)
+    ata = np.einsum("nk,nki,nkj->nij", w, a, a) + 1e-12 * np.eye(6)
     atz = np.einsum("nk,nki,nk->ni", w, a, nb[:, :, 2])
     coef = np.linalg.solve(ata, atz[..., None])[..., 0]
-    z = coef[:, 0]
-    # The plane's normal (b, c, -1) faces the camera (-z); it is steadier than averaging the
-    # reconstruction's per-point normals, whose estimation radius is a fraction of a mm.
     n = np.column_stack([coef[:, 1], coef[:, 2], -np.ones(len(coef))])
     flip = np.einsum("ij,ij->i", n, surface.normals.uvw[idx].mean(axis=1)) < 0
     n[flip] *= -1.0
-    return Points(Mi, np.c_[path.xyz[:, :2], z]), Directions(Mi, n)
+    return Points(Mi, np.c_[path.xyz[:, :2], coef[:, 0]]), Directions(Mi, n)
 
 
 def interpolate(waypoints: FloatArray, spacing_mm: float) -> tuple[FloatArray, FloatArray]:

@@ -59,6 +59,7 @@ class ControlContext:
     uncertainty: Uncertainty | None = None
     refinement_iterations: int = 0
     surface_offset_mm: FloatArray | None = None  # measured minus planned surface, per path point
+    lag_mm: FloatArray | None = None  # the burr's deflection behind its command, per path point
     states: list[MillingState] = field(default_factory=list)
     fault: str | None = None
 

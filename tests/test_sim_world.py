@@ -252,6 +252,19 @@ def test_outcome_success() -> None:
     assert ev.removed_mm3 > 0 and ev.sim_time_s == 12.0
 
 
+def test_a_free_flap_is_free_even_where_the_groove_runs_off_the_contour() -> None:
+    # The groove just through (5 um past the boundary: ~0.14 mm wide where through) runs
+    # 0.1 mm outside the nominal contour, as the arm's gear error can put it: the flap
+    # reaches across the contour line and is still free. An unmilled gap is a bridge.
+    wp = rigid(Workpiece(flat_truth(0.32)))
+    mill_circle(wp, 2.6, 0.32 + 0.005)
+    assert wp.detachable(circle(2.5))[0]
+    wp = rigid(Workpiece(flat_truth(0.32)))
+    mill_circle(wp, 2.6, 0.32 + 0.005, gap_deg=20.0)
+    free, bridges = wp.detachable(circle(2.5))
+    assert not free and bridges > 0
+
+
 def test_outcome_membrane_damage() -> None:
     wp = rigid(Workpiece(flat_truth(0.32)))
     mill_circle(wp, 2.5, 0.32 + 0.06)

@@ -34,6 +34,11 @@ BRIDGE_TOL_MM = 0.06
 """Bridges of remaining shell narrower than this are snapped when the flap is lifted
 (modelling choice, three grid cells)."""
 
+FLAP_MARGIN_MM = 0.3
+"""The flap's interior and the outer shell are judged this far from the nominal contour: past
+the groove's half-width at breakthrough (~0.07-0.15 mm for a 0.5 mm burr) plus the burr's
+lateral error (the arm's gear error, up to ~0.07 mm; docs/sim-robot.md)."""
+
 Outcome = Literal["success", "membrane_damage", "incomplete"]
 
 
@@ -330,28 +335,38 @@ class Workpiece:
         return self._damage.events > 0
 
     def detachable(self, contour_xy: ArrayLike) -> tuple[bool, int]:
-        """Whether the flap inside the closed polygon ``contour_xy`` (N, 2) is free: no
-        connected piece of not-milled-through shell, after removing bridges narrower than
-        ``BRIDGE_TOL_MM``, reaches from inside the contour to outside it. Also returns the
-        number of bridge cells (remaining cells of pieces that connect inside and outside)."""
+        """Whether the flap inside the closed polygon ``contour_xy`` (N, 2) is free: after
+        removing bridges narrower than ``BRIDGE_TOL_MM``, no connected piece of not-milled-
+        through shell joins the flap's interior (cells inside the contour, farther than
+        ``FLAP_MARGIN_MM`` from it, or its innermost half for a smaller window) to the shell
+        outside (cells outside it, farther than ``FLAP_MARGIN_MM``). The band between is where
+        the groove runs: it may wander off the nominal contour (the arm's gear error moves the
+        burr by tens of micrometres), and a flap reaching across the contour line there is
+        still free. Also returns the number of bridge cells (not-through cells of joining
+        pieces within one burr diameter of the contour)."""
         poly = np.asarray(contour_xy, dtype=np.float64)
         if poly.ndim != 2 or poly.shape[1] != 2 or len(poly) < 3:
             raise InputError("detachable: contour_xy must be (N >= 3, 2)")
         inside = _inside_polygon(self._x, self._y, poly)
+        cell = self.grid.cell_mm
+        d_in = ndimage.distance_transform_edt(inside) * cell
+        d_out = ndimage.distance_transform_edt(~inside) * cell
+        core = d_in > min(FLAP_MARGIN_MM, 0.5 * float(d_in.max()))
+        far = d_out > FLAP_MARGIN_MM
         solid = ~self.through_mask()
-        half = max(1, round(0.5 * BRIDGE_TOL_MM / self.grid.cell_mm))
+        half = max(1, round(0.5 * BRIDGE_TOL_MM / cell))
         yy, xx = np.mgrid[-half : half + 1, -half : half + 1]
         disk = xx**2 + yy**2 <= half**2
         solid_open = ndimage.binary_opening(solid, structure=disk)
         lab, n = ndimage.label(solid_open)
         if n == 0:
             return True, 0
-        ids_in = np.unique(lab[inside & solid_open])
-        ids_out = np.unique(lab[~inside & solid_open])
+        ids_in = np.unique(lab[core & solid_open])
+        ids_out = np.unique(lab[far & solid_open])
         both = np.intersect1d(ids_in[ids_in > 0], ids_out[ids_out > 0])
         if both.size == 0:
             return True, 0
-        bridge = np.isin(lab, both) & ~self.through_mask()
+        bridge = np.isin(lab, both) & solid
         # count the connecting cells near the contour: within one burr diameter of it
         return False, int(np.count_nonzero(bridge & _near_polygon(self._x, self._y, poly, 1.0)))
 

@@ -105,6 +105,12 @@ class StateAdaptiveConfig:
     survey_offset_mm: float = 0.12  # Delta d_c of the survey contacts
     survey_smoothing_points: int = 3  # Hanning window over the survey's interpolated offsets
     spark_out_passes: int = 1  # repeats of each refinement pass at the same target
+    # Our extension: command each refinement pass deeper by the deflection the last pass
+    # showed, thrust along the normal x the compliance the first perception's intact probes
+    # measured (hard spots lag, docs/method.md); at most ``max_lag_mm``.
+    lag_compensation: bool = True
+    lag_gain: float = 1.0  # the probes do not see the tool's own compliance: calibrated
+    max_lag_mm: float = 0.03
 
     def __post_init__(self) -> None:
         if self.n_probes < 2:
@@ -137,6 +143,8 @@ class StateAdaptiveConfig:
             raise ValueError(
                 f"survey_smoothing_points must be odd and >= 1, got {self.survey_smoothing_points}"
             )
+        if self.max_lag_mm < 0 or self.lag_gain < 0:
+            raise ValueError("max_lag_mm and lag_gain must be >= 0")
         if self.spark_out_passes < 0:
             raise ValueError(f"spark_out_passes must be >= 0, got {self.spark_out_passes}")
         if self.surface_slope_weight < 0 or self.max_surface_offset_mm <= 0:
@@ -565,7 +573,8 @@ class StateAdaptive(MillingController):
         # d_k is the depth below the measured surface: where it lies above the planned one
         # (offset > 0) the burr goes that much less deep in the plan's terms.
         offset = ctx.surface_offset_mm if ctx.surface_offset_mm is not None else 0.0
-        centres = plan.burr_centres(DepthProfile(target - offset)).xyz
+        lag = ctx.lag_mm if c.lag_compensation and ctx.lag_mm is not None else 0.0
+        centres = plan.burr_centres(DepthProfile(target + lag - offset)).xyz
         loop = np.r_[np.arange(len(centres)), 0] if plan.surface_path.closed else None
         rig.spindle.set_running(True)
         # Enter from above the first point, mill the loop, leave upwards: no plunge mid-groove.
@@ -577,10 +586,15 @@ class StateAdaptive(MillingController):
         # less (docs/method.md).
         pts = np.vstack([above, path, path[-1] + (above - centres[0])])
         idx = np.r_[-1, loop if loop is not None else np.arange(len(centres)), -1]
+        thrust = np.zeros(len(centres))
         for k in range(1 + c.spark_out_passes):
             # a spark-out pass engages only what the pass before left: its lower thrust is
             # not evidence of breakthrough, so it is not recorded
-            self._mill(ctx, rig, pts, idx, record=k == 0)
+            thrust = self._mill(ctx, rig, pts, idx, record=k == 0)
+        compliance = self._compliance(ctx)
+        if compliance is not None:
+            # what the last pass left behind its command (quasi-static: lift = F_n x C)
+            ctx.lag_mm = np.clip(c.lag_gain * thrust * compliance, 0.0, c.max_lag_mm)
         ctx.depth_mm = np.maximum(ctx.depth_mm, target)
         ctx.uncertainty = uncertainty(c, plan, ctx.depth_mm, ctx.boundary)
         reached = g4(ctx.depth_mm, ctx.refinement_start_mm, c.refine_step_mm)
@@ -588,19 +602,32 @@ class StateAdaptive(MillingController):
         if reached or np.all(ctx.depth_mm >= target - 1e-9):
             ctx.enter(MillingState.PERC)
 
+    def _compliance(self, ctx: ControlContext) -> float | None:
+        """C along the normal (mm/N): 1 / the median whole-probe slope of the first
+        perception's intact probes (arm, tool mount and shell in series, as when milling)."""
+        n = self.config.n_probes
+        slopes = [
+            float(np.polyfit(p.displacement_mm, p.force_n, 1)[0])
+            for p in ctx.probes[:n]
+            if ctx.gamma_by_index.get(p.path_index, 0.0) < self.config.gamma_th
+            and len(p.displacement_mm) >= 3
+        ]
+        slopes = [k for k in slopes if k > 0]
+        return 1.0 / float(np.median(slopes)) if slopes else None
+
     def _mill(
         self, ctx: ControlContext, rig: Rig, pts: FloatArray, idx: IntArray, record: bool = True
-    ) -> None:
+    ) -> FloatArray:
         """One spinning pass through ``pts`` ({R}; ``idx`` the path point of each, -1 for the
         moves in and out), guarded by the milling force limit. The F/T stream of the pass,
         averaged over the readings nearest each of the N_p sampling locations, becomes that
-        pass's ``MillingSample``s (the evidence of a passive perceiver)."""
+        pass's ``MillingSample``s (the evidence of a passive perceiver) when ``record``.
+        Returns the pass's mean thrust along the path normal at every path point (N; 0 where
+        no reading fell)."""
         c = self.config
         start = rig.arm.tip().xyz[0]
         t0 = rig.now_s()
         rig.arm.follow(Points(R, pts), c.feed_mm_s, c.max_milling_force_n)
-        if not record:
-            return
         readings = rig.force_torque.stream(t0)
         # the arm moves at constant speed from where it was: arc length -> nearest vertex
         poly = np.vstack([start[None], pts])
@@ -609,7 +636,20 @@ class StateAdaptive(MillingController):
         k = np.clip(np.searchsorted(s_vert, s_read), 1, len(s_vert) - 1)
         k -= (s_read - s_vert[k - 1]) < (s_vert[k] - s_read)
         at = np.r_[-1, idx][k]  # vertex 0 is the start: no path point
-        for m in probe_indices(len(ctx.plan.surface_path), c.n_probes):
+        n_path = len(ctx.plan.surface_path)
+        thrust = np.zeros(n_path)
+        if readings:
+            to_r = rig.arm.pose().matrix[:3, :3]  # the tool's orientation is fixed
+            f_r = np.array([w.force_n for w in readings]) @ to_r.T
+            ok = at >= 0
+            normals = ctx.plan.surface_path.normals.uvw
+            f_n = np.einsum("ij,ij->i", f_r[ok], normals[at[ok]])
+            total = np.bincount(at[ok], weights=f_n, minlength=n_path)
+            count = np.bincount(at[ok], minlength=n_path)
+            thrust = np.where(count > 0, total / np.maximum(count, 1), 0.0)
+        if not record:
+            return thrust
+        for m in probe_indices(n_path, c.n_probes):
             near = [w for w, a in zip(readings, at.tolist(), strict=True) if a == m]
             if near:
                 mean = Wrench(
@@ -619,6 +659,7 @@ class StateAdaptive(MillingController):
                 )
                 ctx.milling.append(MillingSample(m, ctx.passes, mean))
         ctx.passes += 1
+        return thrust
 
     def _log(self, ctx: ControlContext, rec: Recorder) -> None:
         rec.text("controller/state", ctx.state.value)

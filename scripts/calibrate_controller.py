@@ -2,7 +2,7 @@
 
 Runs the window experiment's circle (r = 3 mm) with state_adaptive on seeds 3000.. (the window
 experiment uses 0.., the perception calibration 1000-1007) for a coarse grid of Delta d_r and
-spark-out passes, and prints each setting's rates and the best one (most successes, then
+the deflection compensation's gain, and prints each setting's rates and the best one (most successes, then
 least damage, then least simulated time). The chosen values are then fixed as the defaults of
 StateAdaptiveConfig, with a comment naming this script.
 
@@ -21,19 +21,22 @@ from typing import Any
 from biomill_core.registry import Registry
 from biomill_plugins.experiments.window import Window, WindowConfig
 
-GRID = {"refine_step_mm": (0.02, 0.03), "spark_out_passes": (1, 2)}
+GRID = {"refine_step_mm": (0.01, 0.015), "lag_gain": (1.0, 1.5)}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--eggs", type=int, default=4)
     ap.add_argument("--seed", type=int, default=3000)
+    ap.add_argument("--only", type=int, nargs="*", help="run only these grid rows (0-based)")
     args = ap.parse_args()
     if args.seed < 3000:
         raise SystemExit("calibrate on seeds >= 3000 only (0.. are the window experiment's)")
     registry = Registry.load()
     rows: list[dict[str, Any]] = []
-    for values in itertools.product(*GRID.values()):
+    for row, values in enumerate(itertools.product(*GRID.values())):
+        if args.only and row not in args.only:
+            continue
         setting = dict(zip(GRID, values, strict=True))
         sets = tuple(f"controller.{k}={v}" for k, v in setting.items())
         cfg = WindowConfig(

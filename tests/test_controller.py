@@ -198,8 +198,9 @@ def test_later_cycles_reprobe_from_the_previous_contact(monkeypatch: pytest.Monk
     cfg = StateAdaptiveConfig(n_probes=8, refine_step_mm=0.02)
     states = _run(rig, cfg)
     assert states.count(MillingState.PERC) >= 2
-    survey = cfg.surface_survey_points  # the path survey before S_open comes first
-    assert all(o == cfg.survey_offset_mm for o, _ in calls[:survey])
+    # the path survey before S_open comes first: every survey_spacing_mm of the 2 mm circle
+    survey = round(2 * np.pi * 2.0 / cfg.survey_spacing_mm)
+    assert [o for o, _ in calls[:survey]] == [cfg.survey_offset_mm] * survey
     first, later = calls[survey : survey + 8], calls[survey + 8 :]
     assert later and all(o == cfg.approach_offset_mm for o, _ in first)
     # Later approaches start just above the contact found before (the surface z = 0).
@@ -281,7 +282,7 @@ def test_milling_force_over_the_limit_is_a_fault() -> None:
 
     rig._ft.read = hard_read  # type: ignore[method-assign]
     with pytest.raises(HardwareFault, match="over the limit"):  # the guarded milling move
-        _run(rig, StateAdaptiveConfig(surface_survey_points=0))
+        _run(rig, StateAdaptiveConfig(survey_spacing_mm=0.0))
 
 
 def test_open_loop_baseline_mills_to_the_prior_and_stops() -> None:

@@ -97,11 +97,11 @@ class StateAdaptiveConfig:
     surface_slope_weight: float = 1.0  # weight of the path normals in the local quadric fit
     max_surface_offset_mm: float = 0.15  # a larger measured offset is clipped (bad contact)
     surface_smoothing_points: int = 25  # Hanning window over the contacts' interpolated offsets
-    # Our extension: before S_open, touch the planned surface at this many path points and
-    # refer every depth, open-loop layers included, to the contacts (0: use the first
+    # Our extension: before S_open, touch the planned surface every survey_spacing_mm along
+    # the path and refer every depth, open-loop layers included, to the contacts (0: use the first
     # perception's inset contacts instead). The arm's gear error varies over millimetres
     # and the inset points (0.8 mm inward) do not see the path's share of it.
-    surface_survey_points: int = 48  # ~0.4 mm apart on the 3 mm circle
+    survey_spacing_mm: float = 0.4  # along the path (47 points on the 3 mm circle)
     survey_offset_mm: float = 0.12  # Delta d_c of the survey contacts
     survey_smoothing_points: int = 3  # Hanning window over the survey's interpolated offsets
     spark_out_passes: int = 1  # repeats of each refinement pass at the same target
@@ -133,10 +133,8 @@ class StateAdaptiveConfig:
                 "surface_smoothing_points must be odd and >= 1, "
                 f"got {self.surface_smoothing_points}"
             )
-        if self.surface_survey_points < 0 or self.surface_survey_points == 1:
-            raise ValueError(
-                f"surface_survey_points must be 0 or >= 2, got {self.surface_survey_points}"
-            )
+        if self.survey_spacing_mm < 0:
+            raise ValueError(f"survey_spacing_mm must be >= 0, got {self.survey_spacing_mm}")
         if self.survey_offset_mm <= 0:
             raise ValueError(f"survey_offset_mm must be > 0, got {self.survey_offset_mm}")
         if self.survey_smoothing_points < 1 or self.survey_smoothing_points % 2 == 0:
@@ -407,7 +405,7 @@ class StateAdaptive(MillingController):
     def _open(self, ctx: ControlContext, rig: Rig, rec: Recorder) -> None:
         plan, c = ctx.plan, self.config
         assert plan.tau_layer is not None and plan.layer_depths_mm is not None
-        if ctx.layer == 0 and c.surface_correction and c.surface_survey_points >= 2:
+        if ctx.layer == 0 and c.surface_correction and c.survey_spacing_mm > 0:
             self._survey(ctx, rig, rec)
         j = ctx.layer
         layer = plan.tau_layer == j
@@ -429,12 +427,17 @@ class StateAdaptive(MillingController):
             ctx.enter(MillingState.PERC)
 
     def _survey(self, ctx: ControlContext, rig: Rig, rec: Recorder) -> None:
-        """Touch the planned surface at ``surface_survey_points`` path points (spindle off)
+        """Touch the planned surface every ``survey_spacing_mm`` along the path (spindle off)
         and keep the measured-minus-planned heights as the surface offsets."""
         c, plan = self.config, ctx.plan
         path = plan.surface_path
         rig.spindle.set_running(False)
-        idx = probe_indices(len(path), c.surface_survey_points)
+        xyz = path.points.xyz
+        length = float(np.sum(np.linalg.norm(np.diff(xyz, axis=0), axis=1)))
+        if path.closed:
+            length += float(np.linalg.norm(xyz[0] - xyz[-1]))
+        n = min(len(path), max(4, round(length / c.survey_spacing_mm)))
+        idx = probe_indices(len(path), n)
         found = []
         for i in idx:
             p, n = path.points.xyz[i], path.normals.uvw[i]

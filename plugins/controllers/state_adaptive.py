@@ -70,10 +70,10 @@ class StateAdaptiveConfig:
     thickness_cv: float = 0.1  # relative spread of true thickness around the prior
     margin_gain_mm: float = 0.1  # Delta d_p(U) = Delta d_p^0 + gain * U
     gamma_th: float = 0.534  # scripts/calibrate_perception.py, seeds 1000-1007 (docs/method.md)
-    u_term: float = 0.35
+    u_term: float = 0.1  # calibrated on seeds 3000-3003 (docs/method.md)
     # Delta d_r. Provisional: 0.02 with one spark-out beat 0.04 without on egg 3000 (max overcut
     # 48 vs 80 um, docs/method.md); scripts/calibrate_controller.py is to fix it (not yet run).
-    refine_step_mm: float = 0.02
+    refine_step_mm: float = 0.01  # scripts/calibrate_controller.py, seeds 3000-3003
     n_probes: int = 8  # N_p
     probe_inset_mm: float = 0.8  # shift inward from the path, clear of the groove
     probe_depth_mm: float = 0.008  # d_m: ~0.8 N on intact shell through the VS-050-class arm

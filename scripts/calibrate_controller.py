@@ -1,10 +1,10 @@
 """Calibrate state_adaptive's refinement parameters once, on eggs the experiments never use.
 
 Runs the window experiment's circle (r = 3 mm) with state_adaptive on seeds 3000.. (the window
-experiment uses 0.., the perception calibration 1000-1007) for a coarse grid of Delta d_r and
-the deflection compensation's gain, and prints each setting's rates and the best one (most successes, then
-least damage, then least simulated time). The chosen values are then fixed as the defaults of
-StateAdaptiveConfig, with a comment naming this script.
+experiment uses 0.., the perception calibration 1000-1007) for a coarse grid of Delta d_r
+and the deflection compensation's gain, and prints each setting's rates and the best one
+(most successes, then least damage, then least simulated time). The chosen values are then
+fixed as the defaults of StateAdaptiveConfig, with a comment naming this script.
 
     .venv/bin/python scripts/calibrate_controller.py [--eggs 4] [--seed 3000]
 

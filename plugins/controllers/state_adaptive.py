@@ -294,6 +294,25 @@ class WindowQuadric:
         return out
 
 
+def along_path(
+    n_path: int, at: list[int], values: FloatArray, closed: bool, window: int
+) -> FloatArray:
+    """``values`` known at path points ``at``, linearly interpolated to all ``n_path`` points
+    (periodically when ``closed``) and Hanning-smoothed over ``window`` points."""
+    order = np.argsort(at)
+    idx = np.asarray(at, dtype=float)[order]
+    val = np.asarray(values, dtype=np.float64)[order]
+    grid = np.arange(n_path, dtype=float)
+    wnd = np.hanning(window + 2)[1:-1]
+    wnd /= wnd.sum()
+    if closed:
+        prof = np.interp(grid, np.r_[idx - n_path, idx, idx + n_path], np.r_[val, val, val])
+        out: FloatArray = convolve1d(prof, wnd, mode="wrap")
+    else:
+        out = convolve1d(np.interp(grid, idx, val), wnd, mode="nearest")
+    return out
+
+
 def surface_offsets(
     points: FloatArray,
     normals: FloatArray,
@@ -313,19 +332,7 @@ def surface_offsets(
     if len(probe_idx) != len(contacts) or len(probe_idx) < 2:
         raise InputError("surface_offsets: one contact per probe index, at least 2")
     quad = WindowQuadric.fit(points, normals, slope_weight)
-    t = quad.height_off(contacts)
-    n_path = len(points)
-    order = np.argsort(probe_idx)
-    idx = np.asarray(probe_idx, dtype=float)[order]
-    val = t[order]
-    grid = np.arange(n_path, dtype=float)
-    wnd = np.hanning(window + 2)[1:-1]
-    wnd /= wnd.sum()
-    if closed:
-        prof = np.interp(grid, np.r_[idx - n_path, idx, idx + n_path], np.r_[val, val, val])
-        smooth: FloatArray = convolve1d(prof, wnd, mode="wrap")
-    else:
-        smooth = convolve1d(np.interp(grid, idx, val), wnd, mode="nearest")
+    smooth = along_path(len(points), probe_idx, quad.height_off(contacts), closed, window)
     offset: FloatArray = smooth - quad.height_off(points)
     return offset
 
@@ -346,18 +353,7 @@ def survey_offsets(
         raise InputError("survey_offsets: one contact per survey index, at least 2")
     idx = np.asarray(survey_idx)
     val = np.einsum("ij,ij->i", contacts - planned[idx], normals[idx])
-    order = np.argsort(idx)
-    i_s, v_s = idx[order].astype(float), val[order]
-    n_path = len(planned)
-    grid = np.arange(n_path, dtype=float)
-    wnd = np.hanning(window + 2)[1:-1]
-    wnd /= wnd.sum()
-    if closed:
-        prof = np.interp(grid, np.r_[i_s - n_path, i_s, i_s + n_path], np.r_[v_s, v_s, v_s])
-        out: FloatArray = convolve1d(prof, wnd, mode="wrap")
-    else:
-        out = convolve1d(np.interp(grid, i_s, v_s), wnd, mode="nearest")
-    return out
+    return along_path(len(planned), survey_idx, val, closed, window)
 
 
 def uncertainty(

@@ -21,9 +21,11 @@ Uncertainty (normalised to [0, 1]; U_k = w_g sigma_g + w_d sigma_d + w_b sigma_b
 Delta d_p(U_k) = Delta d_p^0 + margin_gain * U_k grows with U_k.
 
 Our extensions (not in the paper, docs/method.md; config switches): ``surface_correction``
-refers d_k, from the first perception on, to the surface the probes' contacts measured
-(``surface_offsets``) instead of the reconstructed one; ``spark_out_passes`` repeats each
-refinement pass at the same target to take off what the arm's deflection under thrust left.
+refers d_k to a touched surface instead of the reconstructed one: a contact survey of the
+path before S_open (``survey_spacing_mm``, ``survey_offsets``), or with the survey off the
+first perception's inset contacts (``surface_offsets``); probe points sit on the path's
+``WindowQuadric``; ``spark_out_passes`` repeats each refinement pass at the same target; and
+``lag_compensation`` commands each pass deeper by the deflection the last one showed.
 
 Safety: depth never exceeds D_P + ``max_over_prior_mm`` anywhere (below the measured and the
 planned surface alike); the refinement that would
@@ -91,8 +93,8 @@ class StateAdaptiveConfig:
     # in the simulated world (5.1 N on the demo egg, 2026-12-14); a real rig takes it from the
     # handpiece and burr ratings
     max_milling_force_n: float = 10.0
-    # Our extension (docs/method.md): refer refinement depths to the surface the first
-    # perception's contacts measured, not to the reconstructed one.
+    # Our extension (docs/method.md): refer depths to a touched surface (the survey below, or
+    # without it the first perception's contacts), not to the reconstructed one.
     surface_correction: bool = True
     surface_slope_weight: float = 1.0  # weight of the path normals in the local quadric fit
     max_surface_offset_mm: float = 0.15  # a larger measured offset is clipped (bad contact)
@@ -429,14 +431,13 @@ class StateAdaptive(MillingController):
         path = plan.surface_path
         rig.spindle.set_running(False)
         xyz = path.points.xyz
-        length = float(np.sum(np.linalg.norm(np.diff(xyz, axis=0), axis=1)))
-        if path.closed:
-            length += float(np.linalg.norm(xyz[0] - xyz[-1]))
-        n = min(len(path), max(4, round(length / c.survey_spacing_mm)))
-        idx = probe_indices(len(path), n)
+        ring = np.vstack([xyz, xyz[:1]]) if path.closed else xyz
+        length = float(np.sum(np.linalg.norm(np.diff(ring, axis=0), axis=1)))
+        count = min(len(path), max(4, round(length / c.survey_spacing_mm)))
+        idx = probe_indices(len(path), count)
         found = []
         for i in idx:
-            p, n = path.points.xyz[i], path.normals.uvw[i]
+            p, n = xyz[i], path.normals.uvw[i]
             contact = approach(
                 rig,
                 Points(R, p[None]),
@@ -447,14 +448,20 @@ class StateAdaptive(MillingController):
             )
             found.append(contact.surface_point.xyz[0])
         off = survey_offsets(
-            path.points.xyz,
+            xyz,
             path.normals.uvw,
             idx,
             np.array(found),
             path.closed,
             c.survey_smoothing_points,
         )
-        ctx.surface_offset_mm = np.clip(off, -c.max_surface_offset_mm, c.max_surface_offset_mm)
+        self._keep_surface_offsets(ctx, off, rec)
+
+    def _keep_surface_offsets(self, ctx: ControlContext, off: FloatArray, rec: Recorder) -> None:
+        """Measured-minus-planned surface heights become the depth reference (a larger one is
+        clipped: a bad contact), and are logged."""
+        limit = self.config.max_surface_offset_mm
+        ctx.surface_offset_mm = np.clip(off, -limit, limit)
         rec.curve(
             "perception/surface_offset_mm", list(range(len(off))), ctx.surface_offset_mm.tolist()
         )
@@ -532,12 +539,7 @@ class StateAdaptive(MillingController):
                 c.surface_smoothing_points,
                 c.surface_slope_weight,
             )
-            ctx.surface_offset_mm = np.clip(off, -c.max_surface_offset_mm, c.max_surface_offset_mm)
-            rec.curve(
-                "perception/surface_offset_mm",
-                list(range(len(off))),
-                ctx.surface_offset_mm.tolist(),
-            )
+            self._keep_surface_offsets(ctx, off, rec)
 
     def _begin_refinement(self, ctx: ControlContext) -> None:
         c, plan = self.config, ctx.plan

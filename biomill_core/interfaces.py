@@ -33,6 +33,7 @@ from biomill_core.values import (
     StereoPair,
     SurfaceMap,
     TaskConstraint,
+    TipTrace,
     ToolTipDetection,
     Wrench,
 )
@@ -69,6 +70,11 @@ class Arm(ABC):
     def retract(self) -> None:
         """Move the tool to the rig's park position: clear of the specimen and out of the
         microscope's view."""
+
+    @abstractmethod
+    def stream(self, since_s: float) -> TipTrace:
+        """The burr centre as the encoders reported it after ``since_s`` (rig time), one
+        sample per control period, oldest first, as the robot controller buffers it."""
 
 
 class ForceTorqueSensor(ABC):

@@ -357,6 +357,22 @@ class Wrench:
             raise InputError("Wrench.time_s: must be finite")
 
 
+@dataclass(frozen=True)
+class TipTrace:
+    """Where the joint encoders put the burr centre, one sample per control period:
+    ``points`` (n,) in {R} at ``time_s`` (n,), oldest first. It includes the servo's yield
+    to the load (a position servo's tracking error), not what the encoders cannot see."""
+
+    time_s: FloatArray
+    points: Points[R]
+
+    def __post_init__(self) -> None:
+        t = frozen(self.time_s, shape=(len(self.points),), what="TipTrace.time_s")
+        if not np.all(np.isfinite(t)) or np.any(np.diff(t) < 0):
+            raise InputError("TipTrace.time_s: must be finite and non-decreasing")
+        object.__setattr__(self, "time_s", t)
+
+
 # ---------------------------------------------------------------- boundary perception
 
 

@@ -56,6 +56,7 @@ from biomill_core.values import (
     StereoPair,
     SurfaceMap,
     TaskConstraint,
+    TipTrace,
     ToolTipDetection,
     TriangleMesh,
     Wrench,
@@ -83,6 +84,9 @@ class FakeArm(Arm):
 
     def retract(self) -> None:
         EVENTS.append("retract")
+
+    def stream(self, since_s: float) -> TipTrace:
+        return TipTrace(np.zeros(1), self.tip())
 
 
 class FakeFT(ForceTorqueSensor):

@@ -14,7 +14,7 @@ from biomill_core.context import MillingState
 from biomill_core.errors import HardwareFault
 from biomill_core.frames import R
 from biomill_core.geometry import Directions, Points
-from biomill_core.values import DepthProfile, MillingPath, MillingPlan, Wrench
+from biomill_core.values import DepthProfile, MillingPath, MillingPlan, TipTrace, Wrench
 from biomill_plugins.controllers.open_loop import OpenLoopControl, OpenLoopControlConfig
 from biomill_plugins.controllers.state_adaptive import (
     StateAdaptive,
@@ -377,3 +377,66 @@ def test_penetrated_points_get_no_deflection_compensation() -> None:
     np.testing.assert_allclose(commanded[pen], 0.2, atol=1e-9)
     np.testing.assert_allclose(commanded[~pen], target[~pen] + 0.02, atol=1e-9)
     assert np.all(target[~pen] > 0.2)
+
+
+class YieldingRig(ShellRig):
+    """A ShellRig whose encoders report the burr ``yield_mm`` (per path point, along +z)
+    above its command while the spindle runs, one sample per 10 ms at the commanded speed."""
+
+    def __init__(self, path: np.ndarray, thickness: np.ndarray, yield_mm: np.ndarray) -> None:
+        super().__init__(path, thickness)
+        self.yield_mm = yield_mm
+        self.times: list[float] = []
+        self.points: list[np.ndarray] = []
+        self.commands: list[np.ndarray] = []
+        mill = self._arm.follow
+
+        def follow(p: Points[R], speed: float, max_force_n: float = np.inf) -> None:
+            start, t0 = self._arm._tip.copy(), self.t
+            self.commands.append(p.xyz.copy())
+            mill(p, speed, max_force_n)
+            poly = np.vstack([start[None], p.xyz])
+            s_vert = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(poly, axis=0), axis=1))]
+            t = t0 + 0.01 * np.arange(1, int(np.ceil(s_vert[-1] / speed / 0.01)) + 1)
+            s = np.minimum(speed * (t - t0), s_vert[-1])
+            cmd = np.column_stack([np.interp(s, s_vert, poly[:, j]) for j in range(3)])
+            if self.spindle.running:
+                near = np.argmin(np.linalg.norm(cmd[:, None, :2] - path[None, :, :2], axis=2), 1)
+                cmd[:, 2] += self.yield_mm[near]
+            self.times += t.tolist()
+            self.points += list(cmd)
+            self.t = max(self.t, float(t[-1]))
+
+        self._arm.follow = follow  # type: ignore[method-assign]
+        self._arm.stream = self._stream  # type: ignore[method-assign]
+
+    def _stream(self, since_s: float) -> TipTrace:
+        keep = np.array(self.times) > since_s
+        xyz = np.array(self.points).reshape(-1, 3)[keep]
+        return TipTrace(np.array(self.times)[keep], Points(R, xyz))
+
+
+def test_each_layer_is_commanded_deeper_by_the_last_ones_measured_yield() -> None:
+    plan = _plan()
+    yield_mm = np.where(np.arange(N) < N // 2, 0.004, 0.012)
+    rig = YieldingRig(plan.surface_path.points.xyz, np.full(N, 0.34), yield_mm)
+    cfg = StateAdaptiveConfig(
+        n_probes=4, surface_correction=False, lag_gain=2.0, lag_smoothing_points=1
+    )
+    ctl = StateAdaptive(cfg)
+    ctx = ctl.start(plan)
+    ctl._open(ctx, rig, NullRecorder(NoConfig()))
+    assert ctx.lag_mm is not None
+    # away from the step (a sample there may fall on either side) the lag is gain x yield
+    inner = np.abs(np.arange(N) - N // 2) > 1
+    inner[[0, N - 1]] = False
+    np.testing.assert_allclose(ctx.lag_mm[inner], 2.0 * yield_mm[inner], atol=1e-9)
+    lag = ctx.lag_mm.copy()
+    ctl._open(ctx, rig, NullRecorder(NoConfig()))
+    assert plan.tau_layer is not None
+    layer1 = plan.tau_open.xyz[plan.tau_layer == 1]
+    np.testing.assert_allclose(rig.commands[-1][:, 2], layer1[:, 2] - lag, atol=1e-12)
+    # a clipped lag: never more than max_lag_mm, whatever the encoders say
+    rig.yield_mm = np.full(N, 1.0)
+    ctl._open(ctx, rig, NullRecorder(NoConfig()))
+    np.testing.assert_allclose(ctx.lag_mm, cfg.max_lag_mm)

@@ -209,6 +209,36 @@ def test_ft_stream_and_guarded_move(egg: SpecimenTruth) -> None:
     rig.close()
 
 
+def test_encoder_stream_reports_the_servo_yield(egg: SpecimenTruth) -> None:
+    """The controller's buffer holds the encoders' burr position at every F/T reading's time;
+    under a steady load it sits off the commanded line by the servo's compliance x force."""
+    f_spec = np.array([0.0, 0.0, 1.0])
+    g = egg.grid
+    x, y = g.axes()
+    site = np.array([x[g.nx // 2], y[g.ny // 2], egg.outer_z_mm[g.ny // 2, g.nx // 2] + 0.3])
+    far = egg.pose.apply(Points(Specimen, site[None]))
+    rig = MujocoRig(MujocoConfig(), egg, 5, material=ConstantForce(f_spec), microscope=False)
+    rig.arm.follow(far, 2.0)
+    t0 = rig.now_s()
+    rig.arm.follow(Points(R, far.xyz + np.array([[1.0, 0.0, 0.0]])), 2.0)
+    trace = rig.arm.stream(t0)
+    ft_times = np.array([w.time_s for w in rig.force_torque.stream(t0)])
+    np.testing.assert_array_equal(trace.time_s, ft_times)
+    np.testing.assert_allclose(trace.points.xyz[-1], rig.arm.tip().xyz[0], atol=1e-9)
+    # once the servo has settled under the load (a few time constants of 0.1 s), every
+    # sample is off the commanded line along the push by C F
+    push = egg.pose.matrix[:3, :3] @ f_spec
+    expected = push @ rig._engine.compliance_mm_n @ push
+    settled = trace.time_s > t0 + 0.3
+    s_t = np.minimum(2.0 * (trace.time_s[settled] - t0), 1.0)
+    commanded = far.xyz[0] + s_t[:, None] * np.array([1.0, 0.0, 0.0])
+    off = (trace.points.xyz[settled] - commanded) @ push
+    assert settled.sum() > 10
+    np.testing.assert_allclose(off, expected, rtol=0.3)
+    assert len(rig.arm.stream(rig.now_s()).time_s) == 0  # nothing after now
+    rig.close()
+
+
 def test_ft_nan_is_a_hardware_fault(egg: SpecimenTruth) -> None:
     from biomill_core.errors import HardwareFault
 

@@ -46,7 +46,7 @@ from biomill_core.interfaces import (
     Spindle,
     StereoCamera,
 )
-from biomill_core.values import MillingPlan, StereoCalibration, StereoPair, Wrench
+from biomill_core.values import MillingPlan, StereoCalibration, StereoPair, TipTrace, Wrench
 from biomill_hardware.material import Workpiece, ft_noise
 from biomill_hardware.mujoco.robot import (
     BURR_RADIUS_M,
@@ -179,6 +179,9 @@ class _Engine:
         # The F/T driver's buffer: time and raw reading of every control period (a ring).
         self.ft_buf = np.zeros((FT_BUFFER, 7))
         self.ft_count = 0
+        # The robot controller's buffer, filled in the same period: the link angles, turned
+        # into encoder readings and a burr position only when asked (FK costs ~20 us).
+        self.q_buf = np.zeros((FT_BUFFER, self.kin.nq))
         # the F/T site relative to the burr centre, in the tool's axes (a rigid offset)
         self.site_in_tool = self.data.site_xmat[self.burr].reshape(3, 3).T @ (
             self.data.site_xpos[self.ft_site] - self.data.site_xpos[self.burr]
@@ -248,6 +251,7 @@ class _Engine:
         row[0] = self.data.time
         row[1:4] = s[self.f_adr : self.f_adr + 3]
         row[4:7] = s[self.t_adr : self.t_adr + 3]
+        self.q_buf[self.ft_count % FT_BUFFER] = self.data.qpos[self.servo.qadr]
         self.ft_count += 1
 
     def track(self, knots_mm: FloatArray, speed_mm_s: float, max_force_n: float = math.inf) -> None:
@@ -359,6 +363,17 @@ class _Engine:
             out.append(Wrench(fi + noise_f, mi + noise_m, float(t)))
         return out
 
+    def tip_stream(self, since_s: float) -> TipTrace:
+        """The buffered burr positions after ``since_s`` from the encoders' angles."""
+        n = min(self.ft_count, FT_BUFFER)
+        order = (np.arange(self.ft_count - n, self.ft_count)) % FT_BUFFER
+        keep = self.ft_buf[order, 0] > since_s + 1e-12
+        order = order[keep]
+        xyz = np.array(
+            [self.kin.burr_pose(self.servo.te.motor(q))[0] * 1000.0 for q in self.q_buf[order]]
+        ).reshape(-1, 3)
+        return TipTrace(self.ft_buf[order, 0].copy(), Points(R, xyz))
+
 
 _HIDDEN: weakref.WeakKeyDictionary[MujocoRig, _Engine] = weakref.WeakKeyDictionary()
 
@@ -416,6 +431,9 @@ class MujocoArm(Arm):
             knots += [back, np.array([back[0], back[1], max(back[2], safe[2])])]
         knots.append(park)
         e.track(np.array(knots), e.config.retract_speed_mm_s)
+
+    def stream(self, since_s: float) -> TipTrace:
+        return self._engine.tip_stream(since_s)
 
 
 class MujocoForceTorque(ForceTorqueSensor):

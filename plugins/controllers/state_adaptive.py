@@ -25,7 +25,8 @@ refers d_k to a touched surface instead of the reconstructed one: a contact surv
 path before S_open (``survey_spacing_mm``, ``survey_offsets``), or with the survey off the
 first perception's inset contacts (``surface_offsets``); probe points sit on the path's
 ``WindowQuadric``; ``spark_out_passes`` repeats each refinement pass at the same target; and
-``lag_compensation`` commands each pass deeper by the deflection the last one showed.
+``lag_compensation`` commands each pass (open-loop layers after the first, and refinements)
+deeper by the deflection the last pass showed at each point, from the encoders' yield.
 
 Safety: depth never exceeds D_P + ``max_over_prior_mm`` anywhere (below the measured and the
 planned surface alike); the refinement that would
@@ -107,13 +108,15 @@ class StateAdaptiveConfig:
     survey_offset_mm: float = 0.12  # Delta d_c of the survey contacts
     survey_smoothing_points: int = 3  # Hanning window over the survey's interpolated offsets
     spark_out_passes: int = 1  # repeats of each refinement pass at the same target
-    # Our extension: command each refinement pass deeper by the deflection the last pass
-    # showed, thrust along the normal x the compliance the first perception's intact probes
-    # measured (hard spots lag, docs/method.md); at most ``max_lag_mm``.
+    # Our extension: command each pass deeper by the deflection the last pass showed at each
+    # point: the servo's yield the encoders report (commanded minus reported, along the
+    # normal) x lag_gain, at most ``max_lag_mm`` (hard spots lag, docs/method.md).
     lag_compensation: bool = True
-    lag_gain: float = 1.0  # the probes do not see the tool's own compliance: calibrated
-    max_lag_mm: float = 0.03
-    lag_smoothing_points: int = 15  # Hanning window over the per-point lag (thrust is noisy)
+    # the tool and the structure yield too, unseen by the encoders but in proportion to the
+    # same thrust: total / servo compliance. scripts/calibrate_controller.py, seeds 3000..
+    lag_gain: float = 1.7
+    max_lag_mm: float = 0.05
+    lag_smoothing_points: int = 3  # Hanning window over the per-point lag
 
     def __post_init__(self) -> None:
         if self.n_probes < 2:
@@ -416,10 +419,13 @@ class StateAdaptive(MillingController):
             rig.spindle.set_running(True)
             pts = plan.tau_open.xyz[layer]
             idx = plan.tau_index[layer]
+            normals = plan.surface_path.normals.uvw[idx]
             if ctx.surface_offset_mm is not None:
                 # the layers' depths, like every later one, below the measured surface
-                pts = pts + ctx.surface_offset_mm[idx, None] * plan.surface_path.normals.uvw[idx]
-            self._mill(ctx, rig, pts, idx)
+                pts = pts + ctx.surface_offset_mm[idx, None] * normals
+            if c.lag_compensation and ctx.lag_mm is not None:
+                pts = pts - ctx.lag_mm[idx, None] * normals
+            self._keep_lag(ctx, self._mill(ctx, rig, pts, idx))
         ctx.depth_mm = np.maximum(ctx.depth_mm, plan.layer_depths_mm[j])
         ctx.layer += 1
         u = uncertainty(c, plan, ctx.depth_mm, None)
@@ -596,21 +602,12 @@ class StateAdaptive(MillingController):
             lag = np.where(self._gamma_by_point(ctx) >= c.gamma_th, 0.0, ctx.lag_mm)
         pts, idx = self._loop(ctx, target + lag)
         rig.spindle.set_running(True)
-        # Spark-out passes repeat the same target: the thrust deflects the compliant arm by
-        # ~10-30 um on a full pass, and the repeat, engaging only what was left, deflects far
-        # less (docs/method.md).
-        thrust = np.zeros(len(plan.surface_path))
-        for k in range(1 + c.spark_out_passes):
-            # a spark-out pass engages only what the pass before left: its lower thrust is
-            # not evidence of breakthrough, so it is not recorded
-            thrust = self._mill(ctx, rig, pts, idx, record=k == 0)
-        compliance = self._compliance(ctx)
-        if compliance is not None:
-            # what the last pass left behind its command (quasi-static: lift = F_n x C)
-            raw = np.clip(c.lag_gain * thrust * compliance, 0.0, c.max_lag_mm)
-            w = np.hanning(c.lag_smoothing_points + 2)[1:-1]
-            closed = plan.surface_path.closed
-            ctx.lag_mm = convolve1d(raw, w / w.sum(), mode="wrap" if closed else "nearest")
+        # Spark-out passes repeat the same target and engage only what the first one left:
+        # neither their lower thrust (not evidence of breakthrough, so not recorded) nor
+        # their smaller yield predicts the next full pass.
+        self._keep_lag(ctx, self._mill(ctx, rig, pts, idx))
+        for _ in range(c.spark_out_passes):
+            self._mill(ctx, rig, pts, idx, record=False)
         ctx.depth_mm = np.maximum(ctx.depth_mm, target)
         ctx.uncertainty = uncertainty(c, plan, ctx.depth_mm, ctx.boundary)
         reached = g4(ctx.depth_mm, ctx.refinement_start_mm, c.refine_step_mm)
@@ -635,18 +632,15 @@ class StateAdaptive(MillingController):
         pts = np.vstack([above, centres[order], centres[order[-1]] + (above - centres[0])])
         return pts, np.r_[-1, order, -1]
 
-    def _compliance(self, ctx: ControlContext) -> float | None:
-        """C along the normal (mm/N): 1 / the median whole-probe slope of the first
-        perception's intact probes (arm, tool mount and shell in series, as when milling)."""
-        n = self.config.n_probes
-        slopes = [
-            float(np.polyfit(p.displacement_mm, p.force_n, 1)[0])
-            for p in ctx.probes[:n]
-            if ctx.gamma_by_index.get(p.path_index, 0.0) < self.config.gamma_th
-            and len(p.displacement_mm) >= 3
-        ]
-        slopes = [k for k in slopes if k > 0]
-        return 1.0 / float(np.median(slopes)) if slopes else None
+    def _keep_lag(self, ctx: ControlContext, yield_mm: FloatArray) -> None:
+        """The next pass's deflection compensation from this pass's per-point yield."""
+        c = self.config
+        if not c.lag_compensation:
+            return
+        raw = np.clip(c.lag_gain * yield_mm, 0.0, c.max_lag_mm)
+        w = np.hanning(c.lag_smoothing_points + 2)[1:-1]
+        closed = ctx.plan.surface_path.closed
+        ctx.lag_mm = convolve1d(raw, w / w.sum(), mode="wrap" if closed else "nearest")
 
     def _mill(
         self, ctx: ControlContext, rig: Rig, pts: FloatArray, idx: IntArray, record: bool = True
@@ -655,35 +649,43 @@ class StateAdaptive(MillingController):
         moves in and out), guarded by the milling force limit. The F/T stream of the pass,
         averaged over the readings nearest each of the N_p sampling locations, becomes that
         pass's ``MillingSample``s (the evidence of a passive perceiver) when ``record``.
-        Returns the pass's mean thrust along the path normal at every path point (N; 0 where
-        no reading fell)."""
+        Returns the servo's mean yield along the path normal at every path point (mm, > 0:
+        the burr was held above its command; 0 where no sample fell)."""
         c = self.config
         start = rig.arm.tip().xyz[0]
         t0 = rig.now_s()
         rig.arm.follow(Points(R, pts), c.feed_mm_s, c.max_milling_force_n)
         readings = rig.force_torque.stream(t0)
-        # the arm moves at constant speed from where it was: arc length -> nearest vertex
+        trace = rig.arm.stream(t0)
+        # the arm moves at constant speed from where it was: arc length from the clock
         poly = np.vstack([start[None], pts])
         s_vert = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(poly, axis=0), axis=1))]
-        s_read = c.feed_mm_s * (np.array([w.time_s for w in readings]) - t0)
-        k = np.clip(np.searchsorted(s_vert, s_read), 1, len(s_vert) - 1)
-        k -= (s_read - s_vert[k - 1]) < (s_vert[k] - s_read)
-        at = np.r_[-1, idx][k]  # vertex 0 is the start: no path point
+        vertex_idx = np.r_[-1, idx]  # vertex 0 is the start: no path point
+
+        def nearest(times: FloatArray) -> IntArray:
+            s_t = c.feed_mm_s * (times - t0)
+            k = np.clip(np.searchsorted(s_vert, s_t), 1, len(s_vert) - 1)
+            k -= (s_t - s_vert[k - 1]) < (s_vert[k] - s_t)
+            out: IntArray = vertex_idx[k]
+            return out
+
         n_path = len(ctx.plan.surface_path)
-        thrust = np.zeros(n_path)
-        if readings:
-            to_r = rig.arm.pose().matrix[:3, :3]  # the tool's orientation is fixed
-            f_r = np.array([w.force_n for w in readings]) @ to_r.T
+        normals = ctx.plan.surface_path.normals.uvw
+        yield_mm = np.zeros(n_path)
+        if len(trace.time_s):
+            at = nearest(trace.time_s)
+            s_t = np.clip(c.feed_mm_s * (trace.time_s - t0), 0.0, s_vert[-1])
+            cmd = np.column_stack([np.interp(s_t, s_vert, poly[:, j]) for j in range(3)])
             ok = at >= 0
-            normals = ctx.plan.surface_path.normals.uvw
-            f_n = np.einsum("ij,ij->i", f_r[ok], normals[at[ok]])
-            total = np.bincount(at[ok], weights=f_n, minlength=n_path)
+            y_n = np.einsum("ij,ij->i", trace.points.xyz[ok] - cmd[ok], normals[at[ok]])
+            total = np.bincount(at[ok], weights=y_n, minlength=n_path)
             count = np.bincount(at[ok], minlength=n_path)
-            thrust = np.where(count > 0, total / np.maximum(count, 1), 0.0)
+            yield_mm = np.where(count > 0, total / np.maximum(count, 1), 0.0)
         if not record:
-            return thrust
+            return yield_mm
+        at_f = nearest(np.array([w.time_s for w in readings]))
         for m in probe_indices(n_path, c.n_probes):
-            near = [w for w, a in zip(readings, at.tolist(), strict=True) if a == m]
+            near = [w for w, a in zip(readings, at_f.tolist(), strict=True) if a == m]
             if near:
                 mean = Wrench(
                     np.mean([w.force_n for w in near], axis=0),
@@ -692,7 +694,7 @@ class StateAdaptive(MillingController):
                 )
                 ctx.milling.append(MillingSample(m, ctx.passes, mean))
         ctx.passes += 1
-        return thrust
+        return yield_mm
 
     def _log(self, ctx: ControlContext, rec: Recorder) -> None:
         rec.text("controller/state", ctx.state.value)

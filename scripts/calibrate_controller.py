@@ -1,8 +1,9 @@
 """Calibrate state_adaptive's refinement parameters once, on eggs the experiments never use.
 
 Runs the window experiment's circle (r = 3 mm) with state_adaptive on seeds 3000.. (the window
-experiment uses 0.., the perception calibration 1000-1007) for a coarse grid of U_term
-and the smoothing of the deflection compensation, and prints each setting's rates and the best one
+experiment uses 0.., the perception calibration 1000-1007) for a coarse grid of N_p and the
+controller's Gamma_th (the perceiver's own threshold classifies one probe; the controller's
+decides when a segment is milled far enough), and prints each setting's rates and the best one
 (most successes, then least damage, then least simulated time). The chosen values are then
 fixed as the defaults of StateAdaptiveConfig, with a comment naming this script.
 
@@ -21,7 +22,7 @@ from typing import Any
 from biomill_core.registry import Registry
 from biomill_plugins.experiments.window import Window, WindowConfig
 
-GRID = {"u_term": (0.06, 0.08, 0.1), "lag_smoothing_points": (1, 15)}
+GRID = {"n_probes": (16,), "gamma_th": (0.62, 0.68, 0.74)}
 
 
 def main() -> None:

@@ -440,3 +440,53 @@ def test_each_layer_is_commanded_deeper_by_the_last_ones_measured_yield() -> Non
     rig.yield_mm = np.full(N, 1.0)
     ctl._open(ctx, rig, NullRecorder(NoConfig()))
     np.testing.assert_allclose(ctx.lag_mm, cfg.max_lag_mm)
+
+
+def test_termination_clears_the_whole_path_once_within_the_depth_limit() -> None:
+    plan = _plan()  # D_P 0.30 everywhere
+    rig = ShellRig(plan.surface_path.points.xyz, np.full(N, 0.34))
+    cfg = StateAdaptiveConfig(
+        n_probes=4, clearing_pass_mm=0.01, clearing_passes=2, max_over_prior_mm=0.15
+    )
+    ctl = StateAdaptive(cfg)
+    ctx = ctl.start(plan)
+    # half the path near the limit D_P + 0.15 = 0.45: clearing stops there
+    ctx.depth_mm = np.where(np.arange(N) < N // 2, 0.2, 0.445)
+    seen: list[np.ndarray] = []
+    follow = rig._arm.follow
+
+    def spy(p: Points[R], speed: float, max_force_n: float = np.inf) -> None:
+        seen.append(p.xyz.copy())
+        follow(p, speed, max_force_n)
+
+    rig._arm.follow = spy  # type: ignore[method-assign]
+    ctl._clear(ctx, rig)
+    want = np.where(np.arange(N) < N // 2, 0.21, 0.45)
+    # two passes, both at the clearing depth: this rig's encoders show no yield to add
+    assert len(seen) == 2
+    for p in seen:
+        np.testing.assert_allclose(R_D - p[1:-2, 2], want, atol=1e-12)
+    np.testing.assert_allclose(ctx.depth_mm, want)
+    assert not rig.spindle.running
+    ctl2 = StateAdaptive(dataclasses.replace(cfg, clearing_pass_mm=0.0))
+    seen.clear()
+    ctl2._clear(ctx, rig)
+    assert seen == []  # switched off: the paper's S_term, no pass
+
+
+def test_each_clearing_pass_goes_deeper_only_where_the_last_one_met_shell() -> None:
+    plan = _plan()
+    yield_mm = np.where(np.arange(N) < N // 2, 0.0, 0.006)  # shell left on one half only
+    rig = YieldingRig(plan.surface_path.points.xyz, np.full(N, 0.34), yield_mm)
+    cfg = StateAdaptiveConfig(
+        n_probes=4, lag_gain=2.0, lag_smoothing_points=1, clearing_pass_mm=0.01, clearing_passes=2
+    )
+    ctl = StateAdaptive(cfg)
+    ctx = ctl.start(plan)
+    ctx.depth_mm = np.full(N, 0.2)
+    ctl._clear(ctx, rig)
+    first, second = (R_D - p[1:-2, 2] for p in rig.commands[-2:])
+    np.testing.assert_allclose(first, 0.21, atol=1e-12)
+    inner = np.abs(np.arange(N) - N // 2) > 1
+    inner[[0, N - 1]] = False
+    np.testing.assert_allclose(second[inner], 0.21 + 2.0 * yield_mm[inner], atol=1e-9)

@@ -11,6 +11,7 @@ S_perc  spindle off; probe the intact locations; Gamma_i, Gamma_trans, sigma_b; 
 S_refi  d_refi^(l+1) = d_refi^(l) + Delta d_r where Gamma_i < Gamma_th (eq. refinement_update),
         Hanning-smoothed, penetrated regions clamped to their executed depth; mill one pass
         towards it; g4: ||d_k - d_refi^(l)||_inf >= Delta d_r  ->  S_perc
+S_term  (entry, our extension) one clearing pass ``clearing_pass_mm`` deeper; spindle off
 
 Uncertainty (normalised to [0, 1]; U_k = w_g sigma_g + w_d sigma_d + w_b sigma_b, eq. Uk):
 - sigma_g = min(1, e_g / e_g_ref), e_g the plan's residual registration+calibration error;
@@ -26,7 +27,8 @@ path before S_open (``survey_spacing_mm``, ``survey_offsets``), or with the surv
 first perception's inset contacts (``surface_offsets``); probe points sit on the path's
 ``WindowQuadric``; ``spark_out_passes`` repeats each refinement pass at the same target; and
 ``lag_compensation`` commands each pass (open-loop layers after the first, and refinements)
-deeper by the deflection the last pass showed at each point, from the encoders' yield.
+deeper by the deflection the last pass showed at each point, from the encoders' yield; and
+``clearing_pass_mm``, S_term's entry action, mills the whole path once that much deeper.
 
 Safety: depth never exceeds D_P + ``max_over_prior_mm`` anywhere (below the measured and the
 planned surface alike); the refinement that would
@@ -108,6 +110,13 @@ class StateAdaptiveConfig:
     survey_offset_mm: float = 0.12  # Delta d_c of the survey contacts
     survey_smoothing_points: int = 3  # Hanning window over the survey's interpolated offsets
     spark_out_passes: int = 1  # repeats of each refinement pass at the same target
+    # Our extension: S_term's entry action mills the whole path once this much deeper. Gamma_i
+    # rises once a segment's flap has lost its support, before the last micrometres of its
+    # groove are through (docs/method.md). scripts/calibrate_controller.py, seeds 3000..
+    clearing_pass_mm: float = 0.01
+    # repeats of the clearing pass, each commanded deeper by the yield the one before showed:
+    # only where shell is left does the burr push back, so only there does it go deeper
+    clearing_passes: int = 1
     # Our extension: command each pass deeper by the deflection the last pass showed at each
     # point: the servo's yield the encoders report (commanded minus reported, along the
     # normal) x lag_gain, at most ``max_lag_mm`` (hard spots lag, docs/method.md).
@@ -153,6 +162,8 @@ class StateAdaptiveConfig:
             )
         if self.max_lag_mm < 0 or self.lag_gain < 0:
             raise ValueError("max_lag_mm and lag_gain must be >= 0")
+        if self.clearing_pass_mm < 0 or self.clearing_passes < 0:
+            raise ValueError("clearing_pass_mm and clearing_passes must be >= 0")
         if self.spark_out_passes < 0:
             raise ValueError(f"spark_out_passes must be >= 0, got {self.spark_out_passes}")
         if self.surface_slope_weight < 0 or self.max_surface_offset_mm <= 0:
@@ -495,6 +506,7 @@ class StateAdaptive(MillingController):
         u = uncertainty(c, plan, ctx.depth_mm, ctx.boundary)
         ctx.uncertainty = u
         if g2(ctx.boundary.gamma_trans, u.u_k, c.gamma_th, c.u_term):
+            self._clear(ctx, rig)
             ctx.enter(MillingState.TERM)
             return
         if ctx.refinement_iterations >= c.max_refinements:
@@ -614,6 +626,24 @@ class StateAdaptive(MillingController):
         # A smoothed target may stay below Delta d_r everywhere; reaching it ends the pass too.
         if reached or np.all(ctx.depth_mm >= target - 1e-9):
             ctx.enter(MillingState.PERC)
+
+    def _clear(self, ctx: ControlContext, rig: Rig) -> None:
+        """One pass ``clearing_pass_mm`` deeper along the whole path, within the depth limit."""
+        c, plan = self.config, ctx.plan
+        if c.clearing_pass_mm <= 0 or c.clearing_passes == 0:
+            return
+        limit = plan.thickness.depths_mm + c.max_over_prior_mm
+        offset = ctx.surface_offset_mm if ctx.surface_offset_mm is not None else 0.0
+        # the limit below the measured surface and the planned one alike, as in refinement
+        target = np.minimum(ctx.depth_mm + c.clearing_pass_mm, np.minimum(limit, limit + offset))
+        target = np.maximum(target, ctx.depth_mm)
+        rig.spindle.set_running(True)
+        for _ in range(c.clearing_passes):
+            lag = ctx.lag_mm if c.lag_compensation and ctx.lag_mm is not None else 0.0
+            pts, idx = self._loop(ctx, target + lag)
+            self._keep_lag(ctx, self._mill(ctx, rig, pts, idx))
+        rig.spindle.set_running(False)
+        ctx.depth_mm = target
 
     def _loop(self, ctx: ControlContext, depth_mm: FloatArray) -> tuple[FloatArray, IntArray]:
         """One pass along the path at ``depth_mm`` below the measured surface: in from above

@@ -1,9 +1,9 @@
 """Calibrate state_adaptive's refinement parameters once, on eggs the experiments never use.
 
 Runs the window experiment's circle (r = 3 mm) with state_adaptive on seeds 3000.. (the window
-experiment uses 0.., the perception calibration 1000-1007) for a coarse grid of N_p and the
-controller's Gamma_th (the perceiver's own threshold classifies one probe; the controller's
-decides when a segment is milled far enough), and prints each setting's rates and the best one
+experiment uses 0.., the perception calibration 1000-1007) for a coarse grid of the deflection
+compensation's gain (total over encoder-seen compliance) and N_p, and prints each setting's
+rates and the best one
 (most successes, then least damage, then least simulated time). The chosen values are then
 fixed as the defaults of StateAdaptiveConfig, with a comment naming this script.
 
@@ -22,7 +22,7 @@ from typing import Any
 from biomill_core.registry import Registry
 from biomill_plugins.experiments.window import Window, WindowConfig
 
-GRID = {"n_probes": (16,), "gamma_th": (0.62, 0.68, 0.74)}
+GRID = {"lag_gain": (1.0, 1.7), "n_probes": (8, 16)}
 
 
 def main() -> None:

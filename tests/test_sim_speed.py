@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import mujoco
 import numpy as np
+import pytest
 
 from biomill_hardware.material.kernel import deflection as _deflection
 from biomill_hardware.mujoco.robot import READY_Q, Servo, _unobserved_stages
@@ -102,3 +103,26 @@ def test_compiled_envelope_matches_the_numpy_reference() -> None:
         want_depth = max(float(np.max(-capsule_lower_envelope(x, x, p1, p1, 0.5))), 0.0)
         assert abs(depth - want_depth) < 1e-12
     assert worst < 1e-12
+
+
+def test_a_burr_deepening_its_groove_rides_the_floor_if_thrust_would_lift_it_clear() -> None:
+    """The thrust's chord runs from the groove's rim, so it would lift the burr further than
+    it reaches in: it rides on the floor instead, removing nothing, pushed back by exactly what
+    it reaches in (so the F/T and the servo feel the contact)."""
+    from biomill_hardware.material.kernel import mill_box
+
+    x = np.linspace(-1.2, 1.2, 241)
+    xx, yy = np.meshgrid(x, x)
+    rho2 = xx**2 + yy**2
+    # a groove cut by the same r = 0.5 sphere with its bottom at z = 0, in a surface at 0.3
+    top = np.minimum(0.5 - np.sqrt(np.maximum(0.25 - rho2, 0.0)), 0.3)
+    before = top.copy()
+    inner = np.full_like(top, -10.0)
+    p = np.array([0.0, 0.0, 0.5 - 0.002])  # 2 um deeper than the groove
+    lift, removed, height, _ = mill_box(x, x, top, inner, np.ones_like(top), p, p, 0.5, 0.05)
+    assert lift == pytest.approx(0.002, abs=1e-6)
+    assert height < 1e-6 and np.max(before - top) < 1e-6
+    # a burr plunged into a fresh flat surface still cuts: lift below what it reaches in
+    flat = np.zeros_like(top)
+    lift, removed, height, _ = mill_box(x, x, flat, inner, np.ones_like(top), p, p, 0.5, 0.05)
+    assert 0.0 < lift < 0.002 and removed > 0

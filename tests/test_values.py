@@ -6,13 +6,14 @@ import numpy as np
 import pytest
 
 from biomill_core.errors import InputError
-from biomill_core.frames import Mi
+from biomill_core.frames import Mi, R
 from biomill_core.geometry import Directions, Points
 from biomill_core.values import (
     BoundaryEstimate,
     LabelledPointCloud,
     LabelScheme,
     SurfaceMap,
+    TipTrace,
     Uncertainty,
     UncertaintyWeights,
     Wrench,
@@ -53,3 +54,14 @@ def test_nan_in_a_sensor_reading_is_refused_with_its_name() -> None:
 def test_boundary_estimate_bounds_gamma() -> None:
     with pytest.raises(InputError, match=r"\[0, 1\]"):
         BoundaryEstimate(np.array([1.2]), 1.2, 0.0, np.array([3]))
+
+
+def test_tip_trace_needs_one_time_per_point_in_order() -> None:
+    pts = Points(R, np.zeros((3, 3)))
+    assert TipTrace(np.array([0.0, 0.01, 0.02]), pts).time_s.flags.writeable is False
+    with pytest.raises(InputError, match="time_s"):
+        TipTrace(np.array([0.0, 0.01]), pts)
+    with pytest.raises(InputError, match="non-decreasing"):
+        TipTrace(np.array([0.0, 0.02, 0.01]), pts)
+    with pytest.raises(InputError, match="finite"):
+        TipTrace(np.array([0.0, np.nan, 0.01]), pts)

@@ -116,6 +116,7 @@ def mill_box(
     _envelope(x, y, p0, p1, r_cut, env, rise)
     top_engaged = -np.inf
     env_min = np.inf
+    interference = 0.0  # the deepest the sphere reaches into the shell of any cell
     axial_all = 0.0
     axial_borne = 0.0
     h_sum = 0.0
@@ -133,8 +134,12 @@ def mill_box(
                 h_sum += rise[j, i] * press[j, i]
                 if e > inner[j, i]:
                     axial_borne += rise[j, i]
-                if t > inner[j, i] and t > top_engaged:
-                    top_engaged = t
+                if t > inner[j, i]:
+                    if t > top_engaged:
+                        top_engaged = t
+                    reach = t - max(e, inner[j, i])
+                    if reach > interference:
+                        interference = reach
     lift = 0.0
     if top_engaged > -np.inf:
         # quasi-static equilibrium: the thrust of the engaged depth d0 - lift deflects tool,
@@ -142,6 +147,10 @@ def mill_box(
         borne = axial_borne / axial_all if axial_all > 0.0 else 1.0
         h = h_sum / axial_all if axial_all > 0.0 else 1.0
         lift = deflection(min(top_engaged - env_min, r_cut), r_cut, beta * h * borne)
+        # The burr cannot be pushed off further than it reaches in: where the thrust would
+        # lift it clear (a groove's rim engaged far up the sphere), it rides on the floor,
+        # removing nothing, pressed by what it reaches in (the F/T and the servo feel it).
+        lift = min(lift, interference)
     removed = 0
     height = 0.0
     overcut = -np.inf
@@ -285,7 +294,7 @@ def mill_segment(
         beta,
     )
     # thrust: line load x engaged chord x local resistance (Kienzle-type, exponent 0)
-    f_n = lift / compliance if removed > 0 else 0.0
+    f_n = lift / compliance
     nx_, ny_, nz_ = normal_at(outer, cell, iy, ix)
     mx, my, mz = p1[0] - p0[0], p1[1] - p0[1], p1[2] - p0[2]
     along = mx * nx_ + my * ny_ + mz * nz_

@@ -79,7 +79,7 @@ class StateAdaptiveConfig:
     gamma_th: float = 0.62
     u_term: float = 0.06  # scripts/calibrate_controller.py, seeds 3000-3003 (docs/method.md)
     refine_step_mm: float = 0.01  # Delta d_r; scripts/calibrate_controller.py, seeds 3000-3003
-    n_probes: int = 8  # N_p
+    n_probes: int = 16  # N_p; scripts/calibrate_controller.py, seeds 3000-3003
     probe_inset_mm: float = 0.8  # shift inward from the path, clear of the groove
     probe_depth_mm: float = 0.008  # d_m: ~0.8 N on intact shell through the VS-050-class arm
     probe_step_mm: float = 0.0004
@@ -114,16 +114,18 @@ class StateAdaptiveConfig:
     # rises once a segment's flap has lost its support, before the last micrometres of its
     # groove are through (docs/method.md). scripts/calibrate_controller.py, seeds 3000..
     clearing_pass_mm: float = 0.01
-    # repeats of the clearing pass, each commanded deeper by the yield the one before showed:
-    # only where shell is left does the burr push back, so only there does it go deeper
+    # repeats of the clearing pass, each deeper by the yield the one before showed (3 gave
+    # overcut: through points feel the walls too; egg 3001)
     clearing_passes: int = 1
     # Our extension: command each pass deeper by the deflection the last pass showed at each
     # point: the servo's yield the encoders report (commanded minus reported, along the
     # normal) x lag_gain, at most ``max_lag_mm`` (hard spots lag, docs/method.md).
     lag_compensation: bool = True
-    # the tool and the structure yield too, unseen by the encoders but in proportion to the
-    # same thrust: total / servo compliance. scripts/calibrate_controller.py, seeds 3000..
-    lag_gain: float = 1.7
+    # The tool and the shell yield too, unseen by the encoders, under the same thrust: the
+    # floor's error after S_open regresses on the yield with slope 1.67 (egg 3000), but where
+    # the floor is through the yield is the walls' and the gain is overcut: 1.0 calibrated by
+    # scripts/calibrate_controller.py, seeds 3000-3003 (docs/method.md)
+    lag_gain: float = 1.0
     max_lag_mm: float = 0.05
     lag_smoothing_points: int = 3  # Hanning window over the per-point lag
 

@@ -348,6 +348,19 @@ def test_window_quadric_places_points_and_normals_on_a_cap() -> None:
     np.testing.assert_allclose(n, want_n, atol=2e-3)
 
 
+def _record_follows(rig: ShellRig) -> list[np.ndarray]:
+    """Every path the rig's arm is then commanded through, in order."""
+    seen: list[np.ndarray] = []
+    follow = rig._arm.follow
+
+    def spy(p: Points[R], speed: float, max_force_n: float = np.inf) -> None:
+        seen.append(p.xyz.copy())
+        follow(p, speed, max_force_n)
+
+    rig._arm.follow = spy  # type: ignore[method-assign]
+    return seen
+
+
 def test_penetrated_points_get_no_deflection_compensation() -> None:
     # Segment 0 is penetrated: it is milled again at its executed depth, with no lag added
     # (a lag there would re-cut it deeper on every later pass); the others at target + lag.
@@ -362,14 +375,7 @@ def test_penetrated_points_get_no_deflection_compensation() -> None:
     ctl._begin_refinement(ctx)
     assert ctx.refinement_target_mm is not None
     target = ctx.refinement_target_mm.copy()
-    seen: list[np.ndarray] = []
-    follow = rig._arm.follow
-
-    def spy(p: Points[R], speed: float, max_force_n: float = np.inf) -> None:
-        seen.append(p.xyz.copy())
-        follow(p, speed, max_force_n)
-
-    rig._arm.follow = spy  # type: ignore[method-assign]
+    seen = _record_follows(rig)
     ctl._refine(ctx, rig)
     loop = seen[0][1:-2]  # the moves in and out and the closing point left off
     commanded = R_D - loop[:, 2]  # flat plan on z = 0 with normals +z
@@ -452,14 +458,7 @@ def test_termination_clears_the_whole_path_once_within_the_depth_limit() -> None
     ctx = ctl.start(plan)
     # half the path near the limit D_P + 0.15 = 0.45: clearing stops there
     ctx.depth_mm = np.where(np.arange(N) < N // 2, 0.2, 0.445)
-    seen: list[np.ndarray] = []
-    follow = rig._arm.follow
-
-    def spy(p: Points[R], speed: float, max_force_n: float = np.inf) -> None:
-        seen.append(p.xyz.copy())
-        follow(p, speed, max_force_n)
-
-    rig._arm.follow = spy  # type: ignore[method-assign]
+    seen = _record_follows(rig)
     ctl._clear(ctx, rig)
     want = np.where(np.arange(N) < N // 2, 0.21, 0.45)
     # two passes, both at the clearing depth: this rig's encoders show no yield to add

@@ -180,18 +180,25 @@ def test_ft_sensor_reads_a_known_applied_wrench(egg: SpecimenTruth) -> None:
     rig.close()
 
 
-def test_ft_stream_and_guarded_move(egg: SpecimenTruth) -> None:
-    """The driver's buffer holds one reading per control period, converted as ``read`` is;
-    a guarded move stops at the first reading over its limit and raises."""
-    from biomill_core.errors import HardwareFault
-
-    f_spec = np.array([0.0, 0.0, 1.0])
+def _loaded_rig_above_the_site(egg: SpecimenTruth, f_spec: np.ndarray) -> tuple[MujocoRig, Any]:
+    """A rig whose stand-in material pushes the burr with ``f_spec``, its burr 0.3 mm above
+    the window site's centre."""
     g = egg.grid
     x, y = g.axes()
     site = np.array([x[g.nx // 2], y[g.ny // 2], egg.outer_z_mm[g.ny // 2, g.nx // 2] + 0.3])
     far = egg.pose.apply(Points(Specimen, site[None]))
     rig = MujocoRig(MujocoConfig(), egg, 5, material=ConstantForce(f_spec), microscope=False)
     rig.arm.follow(far, 2.0)
+    return rig, far
+
+
+def test_ft_stream_and_guarded_move(egg: SpecimenTruth) -> None:
+    """The driver's buffer holds one reading per control period, converted as ``read`` is;
+    a guarded move stops at the first reading over its limit and raises."""
+    from biomill_core.errors import HardwareFault
+
+    f_spec = np.array([0.0, 0.0, 1.0])
+    rig, far = _loaded_rig_above_the_site(egg, f_spec)
     t0 = rig.now_s()
     rig.arm.follow(Points(R, far.xyz + np.array([[1.0, 0.0, 0.0]])), 2.0)  # 0.5 s + settle
     got = rig.force_torque.stream(t0)
@@ -213,12 +220,7 @@ def test_encoder_stream_reports_the_servo_yield(egg: SpecimenTruth) -> None:
     """The controller's buffer holds the encoders' burr position at every F/T reading's time;
     under a steady load it sits off the commanded line by the servo's compliance x force."""
     f_spec = np.array([0.0, 0.0, 1.0])
-    g = egg.grid
-    x, y = g.axes()
-    site = np.array([x[g.nx // 2], y[g.ny // 2], egg.outer_z_mm[g.ny // 2, g.nx // 2] + 0.3])
-    far = egg.pose.apply(Points(Specimen, site[None]))
-    rig = MujocoRig(MujocoConfig(), egg, 5, material=ConstantForce(f_spec), microscope=False)
-    rig.arm.follow(far, 2.0)
+    rig, far = _loaded_rig_above_the_site(egg, f_spec)
     t0 = rig.now_s()
     rig.arm.follow(Points(R, far.xyz + np.array([[1.0, 0.0, 0.0]])), 2.0)
     trace = rig.arm.stream(t0)

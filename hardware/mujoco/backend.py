@@ -180,7 +180,7 @@ class _Engine:
         self.ft_buf = np.zeros((FT_BUFFER, 7))
         self.ft_count = 0
         # The robot controller's buffer, filled in the same period: the link angles, turned
-        # into encoder readings and a burr position only when asked (FK costs ~20 us).
+        # into encoder readings and a burr position only when asked (the loop pays no FK).
         self.q_buf = np.zeros((FT_BUFFER, self.kin.nq))
         # the F/T site relative to the burr centre, in the tool's axes (a rigid offset)
         self.site_in_tool = self.data.site_xmat[self.burr].reshape(3, 3).T @ (

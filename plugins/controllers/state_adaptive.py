@@ -630,7 +630,8 @@ class StateAdaptive(MillingController):
             ctx.enter(MillingState.PERC)
 
     def _clear(self, ctx: ControlContext, rig: Rig) -> None:
-        """One pass ``clearing_pass_mm`` deeper along the whole path, within the depth limit."""
+        """``clearing_passes`` passes ``clearing_pass_mm`` deeper along the whole path, within
+        the depth limit, each compensated by the yield of the pass before."""
         c, plan = self.config, ctx.plan
         if c.clearing_pass_mm <= 0 or c.clearing_passes == 0:
             return

@@ -31,7 +31,7 @@ from typing import Any, Protocol
 import mujoco
 import numpy as np
 
-from biomill_core.arrays import FloatArray
+from biomill_core.arrays import FloatArray, IntArray
 from biomill_core.component import ComponentSpec
 from biomill_core.errors import HardwareFault, InputError
 from biomill_core.frames import Mi, R, Tool
@@ -346,13 +346,17 @@ class _Engine:
         self.last_wrench, self.last_wrench_time = w, now
         return w
 
+    def _buffered_after(self, since_s: float) -> IntArray:
+        """Ring-buffer rows of the control periods after ``since_s``, oldest first."""
+        n = min(self.ft_count, FT_BUFFER)
+        order: IntArray = np.arange(self.ft_count - n, self.ft_count) % FT_BUFFER
+        out: IntArray = order[self.ft_buf[order, 0] > since_s + 1e-12]
+        return out
+
     def stream(self, since_s: float) -> list[Wrench]:
         """The buffered readings after ``since_s``, converted as ``wrench`` does (the
         site-to-burr offset is rigid, so the moment transfer needs no stored pose)."""
-        n = min(self.ft_count, FT_BUFFER)
-        order = (np.arange(self.ft_count - n, self.ft_count)) % FT_BUFFER
-        rows = self.ft_buf[order]
-        rows = rows[rows[:, 0] > since_s + 1e-12]
+        rows = self.ft_buf[self._buffered_after(since_s)]
         if not np.all(np.isfinite(rows)):
             raise HardwareFault("F/T stream: NaN in the buffered readings")
         f = -(rows[:, 1:4] - self.bias[:3])
@@ -365,10 +369,7 @@ class _Engine:
 
     def tip_stream(self, since_s: float) -> TipTrace:
         """The buffered burr positions after ``since_s`` from the encoders' angles."""
-        n = min(self.ft_count, FT_BUFFER)
-        order = (np.arange(self.ft_count - n, self.ft_count)) % FT_BUFFER
-        keep = self.ft_buf[order, 0] > since_s + 1e-12
-        order = order[keep]
+        order = self._buffered_after(since_s)
         xyz = np.array(
             [self.kin.burr_pose(self.servo.te.motor(q))[0] * 1000.0 for q in self.q_buf[order]]
         ).reshape(-1, 3)

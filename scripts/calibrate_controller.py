@@ -1,9 +1,9 @@
 """Calibrate state_adaptive's refinement parameters once, on eggs the experiments never use.
 
 Runs the window experiment's circle (r = 3 mm) with state_adaptive on seeds 3000.. (the window
-experiment uses 0.., the perception calibration 1000-1007) for a coarse grid of the deflection
-compensation's gain (total over encoder-seen compliance) and N_p, and prints each setting's
-rates and the best one
+experiment uses 0.., the perception calibration 1000-1007) for a coarse grid of settings (this
+round: the depth of S_term's clearing pass; earlier rounds' grids and rows are in
+docs/method.md), and prints each setting's rates and the best one
 (most successes, then least damage, then least simulated time). The chosen values are then
 fixed as the defaults of StateAdaptiveConfig, with a comment naming this script.
 
@@ -22,7 +22,7 @@ from typing import Any
 from biomill_core.registry import Registry
 from biomill_plugins.experiments.window import Window, WindowConfig
 
-GRID = {"lag_gain": (1.0, 1.7), "n_probes": (8, 16)}
+GRID = {"clearing_pass_mm": (0.01, 0.015, 0.02)}
 
 
 def main() -> None:

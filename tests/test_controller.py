@@ -489,3 +489,23 @@ def test_each_clearing_pass_goes_deeper_only_where_the_last_one_met_shell() -> N
     inner = np.abs(np.arange(N) - N // 2) > 1
     inner[[0, N - 1]] = False
     np.testing.assert_allclose(second[inner], 0.21 + 2.0 * yield_mm[inner], atol=1e-9)
+
+
+def test_the_clearing_pass_adds_no_lag_at_penetrated_points() -> None:
+    # As in refinement: segment 0 is through, its yield is the walls', so it is cleared at
+    # depth + clearing_pass_mm only; intact segments at that plus their lag.
+    plan = _plan()
+    rig = ShellRig(plan.surface_path.points.xyz, np.full(N, 0.34))
+    ctl = StateAdaptive(StateAdaptiveConfig(n_probes=4, clearing_pass_mm=0.01))
+    ctx = ctl.start(plan)
+    probes = probe_indices(N, 4)
+    ctx.gamma_by_index = {i: (0.9 if k == 0 else 0.0) for k, i in enumerate(probes)}
+    ctx.depth_mm = np.full(N, 0.2)
+    ctx.lag_mm = np.full(N, 0.02)
+    seen = _record_follows(rig)
+    ctl._clear(ctx, rig)
+    commanded = R_D - seen[0][1:-2, 2]
+    pen = segment_of(N, probes, closed=True) == 0
+    np.testing.assert_allclose(commanded[pen], 0.21, atol=1e-9)
+    np.testing.assert_allclose(commanded[~pen], 0.23, atol=1e-9)
+    np.testing.assert_allclose(ctx.depth_mm, 0.21)

@@ -609,12 +609,7 @@ class StateAdaptive(MillingController):
         c, plan = self.config, ctx.plan
         assert ctx.refinement_start_mm is not None and ctx.refinement_target_mm is not None
         target = ctx.refinement_target_mm
-        lag: FloatArray | float = 0.0
-        if c.lag_compensation and ctx.lag_mm is not None:
-            # penetrated points stay strictly at their executed depth: a lag there would
-            # re-cut them a little deeper on every later pass
-            lag = np.where(self._gamma_by_point(ctx) >= c.gamma_th, 0.0, ctx.lag_mm)
-        pts, idx = self._loop(ctx, target + lag)
+        pts, idx = self._loop(ctx, target + self._lag_where_intact(ctx))
         rig.spindle.set_running(True)
         # Spark-out passes repeat the same target and engage only what the first one left:
         # neither their lower thrust (not evidence of breakthrough, so not recorded) nor
@@ -631,7 +626,7 @@ class StateAdaptive(MillingController):
 
     def _clear(self, ctx: ControlContext, rig: Rig) -> None:
         """``clearing_passes`` passes ``clearing_pass_mm`` deeper along the whole path, within
-        the depth limit, each compensated by the yield of the pass before."""
+        the depth limit, each compensated by the yield of the pass before where intact."""
         c, plan = self.config, ctx.plan
         if c.clearing_pass_mm <= 0 or c.clearing_passes == 0:
             return
@@ -642,8 +637,7 @@ class StateAdaptive(MillingController):
         target = np.maximum(target, ctx.depth_mm)
         rig.spindle.set_running(True)
         for _ in range(c.clearing_passes):
-            lag = ctx.lag_mm if c.lag_compensation and ctx.lag_mm is not None else 0.0
-            pts, idx = self._loop(ctx, target + lag)
+            pts, idx = self._loop(ctx, target + self._lag_where_intact(ctx))
             self._keep_lag(ctx, self._mill(ctx, rig, pts, idx))
         rig.spindle.set_running(False)
         ctx.depth_mm = target
@@ -664,6 +658,17 @@ class StateAdaptive(MillingController):
         above = centres[0] + lift * plan.surface_path.normals.uvw[0]
         pts = np.vstack([above, centres[order], centres[order[-1]] + (above - centres[0])])
         return pts, np.r_[-1, order, -1]
+
+    def _lag_where_intact(self, ctx: ControlContext) -> FloatArray | float:
+        """The deflection compensation of a pass after S_open, zero at penetrated points:
+        their yield is the walls' rubbing, and a lag there overcuts a through floor on every
+        pass (eggs 3000 and 3002, docs/method.md)."""
+        c = self.config
+        if not c.lag_compensation or ctx.lag_mm is None:
+            return 0.0
+        if not ctx.gamma_by_index:  # nothing perceived yet: no point is known to be through
+            return ctx.lag_mm
+        return np.where(self._gamma_by_point(ctx) >= c.gamma_th, 0.0, ctx.lag_mm)
 
     def _keep_lag(self, ctx: ControlContext, yield_mm: FloatArray) -> None:
         """The next pass's deflection compensation from this pass's per-point yield."""

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from biomill_core.component import NoConfig
-from biomill_core.context import MillingState
+from biomill_core.context import ControlContext, MillingState
 from biomill_core.errors import HardwareFault
 from biomill_core.frames import R
 from biomill_core.geometry import Directions, Points
@@ -361,17 +361,26 @@ def _record_follows(rig: ShellRig) -> list[np.ndarray]:
     return seen
 
 
+def _first_segment_through(
+    ctl: StateAdaptive, plan: MillingPlan
+) -> tuple[ControlContext, np.ndarray]:
+    """A context 0.2 mm deep with a 0.02 mm lag everywhere, whose first of 4 segments is
+    judged penetrated; also returns that segment's points."""
+    ctx = ctl.start(plan)
+    probes = probe_indices(N, 4)
+    ctx.gamma_by_index = {i: (0.9 if k == 0 else 0.0) for k, i in enumerate(probes)}
+    ctx.depth_mm = np.full(N, 0.2)
+    ctx.lag_mm = np.full(N, 0.02)
+    return ctx, segment_of(N, probes, closed=True) == 0
+
+
 def test_penetrated_points_get_no_deflection_compensation() -> None:
     # Segment 0 is penetrated: it is milled again at its executed depth, with no lag added
     # (a lag there would re-cut it deeper on every later pass); the others at target + lag.
     plan = _plan()
     rig = ShellRig(plan.surface_path.points.xyz, np.full(N, 0.34))
     ctl = StateAdaptive(StateAdaptiveConfig(n_probes=4, spark_out_passes=0))
-    ctx = ctl.start(plan)
-    probes = probe_indices(N, 4)
-    ctx.gamma_by_index = {i: (0.9 if k == 0 else 0.0) for k, i in enumerate(probes)}
-    ctx.depth_mm = np.full(N, 0.2)
-    ctx.lag_mm = np.full(N, 0.02)
+    ctx, pen = _first_segment_through(ctl, plan)
     ctl._begin_refinement(ctx)
     assert ctx.refinement_target_mm is not None
     target = ctx.refinement_target_mm.copy()
@@ -379,7 +388,6 @@ def test_penetrated_points_get_no_deflection_compensation() -> None:
     ctl._refine(ctx, rig)
     loop = seen[0][1:-2]  # the moves in and out and the closing point left off
     commanded = R_D - loop[:, 2]  # flat plan on z = 0 with normals +z
-    pen = segment_of(N, probes, closed=True) == 0
     np.testing.assert_allclose(commanded[pen], 0.2, atol=1e-9)
     np.testing.assert_allclose(commanded[~pen], target[~pen] + 0.02, atol=1e-9)
     assert np.all(target[~pen] > 0.2)
@@ -497,15 +505,10 @@ def test_the_clearing_pass_adds_no_lag_at_penetrated_points() -> None:
     plan = _plan()
     rig = ShellRig(plan.surface_path.points.xyz, np.full(N, 0.34))
     ctl = StateAdaptive(StateAdaptiveConfig(n_probes=4, clearing_pass_mm=0.01))
-    ctx = ctl.start(plan)
-    probes = probe_indices(N, 4)
-    ctx.gamma_by_index = {i: (0.9 if k == 0 else 0.0) for k, i in enumerate(probes)}
-    ctx.depth_mm = np.full(N, 0.2)
-    ctx.lag_mm = np.full(N, 0.02)
+    ctx, pen = _first_segment_through(ctl, plan)
     seen = _record_follows(rig)
     ctl._clear(ctx, rig)
     commanded = R_D - seen[0][1:-2, 2]
-    pen = segment_of(N, probes, closed=True) == 0
     np.testing.assert_allclose(commanded[pen], 0.21, atol=1e-9)
     np.testing.assert_allclose(commanded[~pen], 0.23, atol=1e-9)
     np.testing.assert_allclose(ctx.depth_mm, 0.21)

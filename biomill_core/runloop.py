@@ -89,7 +89,11 @@ class RunReport:
 
     @property
     def outcome(self) -> str:
-        """aborted on a fault; else the evaluator's outcome, or ``terminated`` without one."""
+        """membrane_damage whenever the evaluator found it (a fault stops a run, it does not
+        undo a damage); else aborted on a fault; else the evaluator's outcome, or
+        ``terminated`` without one."""
+        if self.evaluation is not None and self.evaluation.get("membrane_damage"):
+            return "membrane_damage"
         if self.fault is not None:
             return "aborted"
         if self.evaluation is not None:

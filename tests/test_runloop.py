@@ -5,7 +5,7 @@ import pytest
 from biomill_core.config import apply_overrides, resolve
 from biomill_core.context import MillingState
 from biomill_core.registry import Registry
-from biomill_core.runloop import build, run_procedure
+from biomill_core.runloop import RunReport, build, run_procedure
 
 import doubles
 from doubles import EVENTS, DoublesPlugin, ListRecorder
@@ -76,3 +76,23 @@ def test_fault_before_control_still_stops_safely(monkeypatch: pytest.MonkeyPatch
     assert report.fault == "segmentation: segmenter weights missing"
     assert EVENTS[-3:] == ["spindle off", "retract", "close"]
     assert report.states == ()
+
+
+def test_a_fault_does_not_hide_a_damaged_membrane() -> None:
+    def report(fault: str | None, damaged: bool) -> RunReport:
+        ev = {"outcome": "membrane_damage" if damaged else "incomplete", "membrane_damage": damaged}
+        return RunReport(
+            states=(MillingState.OPEN, MillingState.ABORTED),
+            refinement_iterations=3,
+            registration=None,
+            calibration=None,
+            plan=None,
+            fault=fault,
+            sim_seconds=1.0,
+            wall_seconds=1.0,
+            evaluation=ev,
+        )
+
+    assert report("control: limit", damaged=True).outcome == "membrane_damage"
+    assert report("control: limit", damaged=False).outcome == "aborted"
+    assert report(None, damaged=False).outcome == "incomplete"

@@ -114,8 +114,9 @@ class StateAdaptiveConfig:
     # rises once a segment's flap has lost its support, before the last micrometres of its
     # groove are through (docs/method.md). scripts/calibrate_controller.py, seeds 3000..
     clearing_pass_mm: float = 0.01
-    # repeats of the clearing pass, each deeper by the yield the one before showed (3 gave
-    # overcut: through points feel the walls too; egg 3001)
+    # repeats of the clearing pass, each deeper where intact by the yield the one before
+    # showed; at penetrated points a repeat is a spark-out (2 changed nothing on egg 3000;
+    # 3 with the lag at through points too overcut egg 3001)
     clearing_passes: int = 1
     # Our extension: command each pass deeper by the deflection the last pass showed at each
     # point: the servo's yield the encoders report (commanded minus reported, along the

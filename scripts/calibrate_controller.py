@@ -2,7 +2,7 @@
 
 Runs the window experiment's circle (r = 3 mm) with state_adaptive on seeds 3000.. (the window
 experiment uses 0.., the perception calibration 1000-1007) for a coarse grid of settings (this
-round: the depth of S_term's clearing pass; earlier rounds' grids and rows are in
+round: holding the lag at penetrated points, and the lag gain; earlier rounds' grids and rows are in
 docs/method.md), and prints each setting's rates and the best one
 (most successes, then least damage, then least simulated time). The chosen values are then
 fixed as the defaults of StateAdaptiveConfig, with a comment naming this script.
@@ -22,7 +22,7 @@ from typing import Any
 from biomill_core.registry import Registry
 from biomill_plugins.experiments.window import Window, WindowConfig
 
-GRID = {"clearing_pass_mm": (0.01, 0.015, 0.02)}
+GRID = {"hold_penetrated_lag": (False, True), "lag_gain": (1.0, 1.7)}
 
 
 def main() -> None:
@@ -39,7 +39,7 @@ def main() -> None:
         if args.only and row not in args.only:
             continue
         setting = dict(zip(GRID, values, strict=True))
-        sets = tuple(f"controller.{k}={v}" for k, v in setting.items())
+        sets = tuple(f"controller.{k}={json.dumps(v)}" for k, v in setting.items())
         cfg = WindowConfig(
             trials=args.eggs,
             seed=args.seed,

@@ -28,7 +28,6 @@ from biomill_plugins.controllers.state_adaptive import (
     refinement_target,
     segment_of,
     surface_offsets,
-    survey_offsets,
 )
 from biomill_plugins.perception.stiffness import RelativeConfig, RelativeStiffness
 from biomill_plugins.recorders import NullRecorder
@@ -317,16 +316,19 @@ def test_open_loop_baseline_mills_to_the_prior_and_stops() -> None:
     assert not rig.through().any()  # 0.30 of a 0.34 shell: incomplete, as the paper found
 
 
-def test_survey_offsets_recover_a_surface_wave_between_contacts() -> None:
+def test_survey_contacts_cancel_the_planned_paths_noise_between_them() -> None:
+    # The real surface is the plane z = wave (over the contacts' 0.4 mm spacing); the plan's
+    # path carries a 35 um step between two points, between contacts, as egg 3002's did.
     a = np.linspace(0, 2 * np.pi, 160, endpoint=False)
-    planned = np.c_[3.0 * np.cos(a), 3.0 * np.sin(a), np.zeros(160)]
+    wave = 0.02 * np.cos(3 * a)
+    step = np.where((np.arange(160) >= 147) & (np.arange(160) < 150), 0.035, 0.0)
+    planned = np.c_[3.0 * np.cos(a), 3.0 * np.sin(a), step]
     normals = np.tile([0.0, 0.0, 1.0], (160, 1))
-    wave = 0.02 * np.cos(3 * a)  # the real surface lies this far above the planned one
-    idx = probe_indices(160, 24)
-    contacts = planned[idx] + wave[idx, None] * normals[idx]
-    off = survey_offsets(planned, normals, idx, contacts, True, 5)
-    np.testing.assert_allclose(off[idx], wave[idx], atol=0.002)
-    assert np.max(np.abs(off - wave)) < 0.1 * np.max(np.abs(wave))
+    idx = probe_indices(160, 47)
+    assert not set(range(147, 150)) & set(idx)  # the step lies between contacts
+    contacts = np.c_[planned[idx, :2], wave[idx]]
+    off = surface_offsets(planned, normals, idx, contacts, True, 3)
+    np.testing.assert_allclose(planned[:, 2] + off, wave, atol=0.002)
 
 
 def test_window_quadric_places_points_and_normals_on_a_cap() -> None:
@@ -428,6 +430,28 @@ class YieldingRig(ShellRig):
         keep = np.array(self.times) > since_s
         xyz = np.array(self.points).reshape(-1, 3)[keep]
         return TipTrace(np.array(self.times)[keep], Points(R, xyz))
+
+
+def test_a_held_lag_stays_at_penetrated_points_and_updates_elsewhere() -> None:
+    # hold_penetrated_lag: segment 0 (through) is re-milled at its executed command, depth
+    # plus the lag it had, and that lag does not take up the walls' yield of this pass.
+    plan = _plan()
+    rig = YieldingRig(plan.surface_path.points.xyz, np.full(N, 0.34), np.full(N, 0.006))
+    cfg = StateAdaptiveConfig(
+        n_probes=4, spark_out_passes=0, lag_smoothing_points=1, hold_penetrated_lag=True
+    )
+    ctl = StateAdaptive(cfg)
+    ctx, pen = _first_segment_through(ctl, plan)
+    ctl._begin_refinement(ctx)
+    assert ctx.refinement_target_mm is not None
+    target = ctx.refinement_target_mm.copy()
+    ctl._refine(ctx, rig)
+    commanded = R_D - rig.commands[-1][1:-2, 2]
+    np.testing.assert_allclose(commanded[pen], 0.22, atol=1e-9)
+    np.testing.assert_allclose(commanded[~pen], target[~pen] + 0.02, atol=1e-9)
+    assert ctx.lag_mm is not None
+    np.testing.assert_allclose(ctx.lag_mm[pen], 0.02)
+    np.testing.assert_allclose(ctx.lag_mm[~pen], 0.006, atol=1e-9)
 
 
 def test_each_layer_is_commanded_deeper_by_the_last_ones_measured_yield() -> None:

@@ -23,8 +23,8 @@ Delta d_p(U_k) = Delta d_p^0 + margin_gain * U_k grows with U_k.
 
 Our extensions (not in the paper, docs/method.md; config switches): ``surface_correction``
 refers d_k to a touched surface instead of the reconstructed one: a contact survey of the
-path before S_open (``survey_spacing_mm``, ``survey_offsets``), or with the survey off the
-first perception's inset contacts (``surface_offsets``); probe points sit on the path's
+path before S_open (``survey_spacing_mm``), or with the survey off the first perception's
+inset contacts, both through ``surface_offsets``; probe points sit on the path's
 ``WindowQuadric``; ``spark_out_passes`` repeats each refinement pass at the same target; and
 ``lag_compensation`` commands each pass (open-loop layers after the first, and refinements)
 deeper by the deflection the last pass showed at each point, from the encoders' yield; and
@@ -129,6 +129,10 @@ class StateAdaptiveConfig:
     lag_gain: float = 1.0
     max_lag_mm: float = 0.05
     lag_smoothing_points: int = 3  # Hanning window over the per-point lag
+    # At a point judged penetrated, the lag stops updating (its yield is the walls' rubbing).
+    # Held: it keeps the lag of its last intact pass, so the pass re-mills it at the command
+    # that executed its depth (the paper's clamp); not held: no lag there (docs/method.md).
+    hold_penetrated_lag: bool = False
 
     def __post_init__(self) -> None:
         if self.n_probes < 2:
@@ -361,25 +365,6 @@ def surface_offsets(
     return offset
 
 
-def survey_offsets(
-    planned: FloatArray,
-    normals: FloatArray,
-    survey_idx: list[int],
-    contacts: FloatArray,
-    closed: bool,
-    window: int,
-) -> FloatArray:
-    """Measured-minus-planned surface height (mm, along each path normal) at every path point,
-    from contacts ``contacts`` (K, 3) touched at the path points ``survey_idx``: the height
-    differences there, interpolated along the path (periodically when closed) and
-    Hanning-smoothed over ``window`` points."""
-    if len(survey_idx) != len(contacts) or len(survey_idx) < 2:
-        raise InputError("survey_offsets: one contact per survey index, at least 2")
-    idx = np.asarray(survey_idx)
-    val = np.einsum("ij,ij->i", contacts - planned[idx], normals[idx])
-    return along_path(len(planned), survey_idx, val, closed, window)
-
-
 def uncertainty(
     c: StateAdaptiveConfig, plan: MillingPlan, depth: FloatArray, b: BoundaryEstimate | None
 ) -> Uncertainty:
@@ -472,13 +457,17 @@ class StateAdaptive(MillingController):
                 c.contact,
             )
             found.append(contact.surface_point.xyz[0])
-        off = survey_offsets(
+        # Between contacts the planned path's own reconstruction noise is cancelled (its
+        # residual off the window quadric); interpolating the contacts' height differences
+        # instead kept it: a 35 um step between two path points of egg 3002 (docs/method.md)
+        off = surface_offsets(
             xyz,
             path.normals.uvw,
             idx,
             np.array(found),
             path.closed,
             c.survey_smoothing_points,
+            c.surface_slope_weight,
         )
         self._keep_surface_offsets(ctx, off, rec)
 
@@ -667,8 +656,8 @@ class StateAdaptive(MillingController):
         c = self.config
         if not c.lag_compensation or ctx.lag_mm is None:
             return 0.0
-        if not ctx.gamma_by_index:  # nothing perceived yet: no point is known to be through
-            return ctx.lag_mm
+        if not ctx.gamma_by_index or c.hold_penetrated_lag:
+            return ctx.lag_mm  # nothing known through yet, or held at penetrated points
         return np.where(self._gamma_by_point(ctx) >= c.gamma_th, 0.0, ctx.lag_mm)
 
     def _keep_lag(self, ctx: ControlContext, yield_mm: FloatArray) -> None:
@@ -679,7 +668,10 @@ class StateAdaptive(MillingController):
         raw = np.clip(c.lag_gain * yield_mm, 0.0, c.max_lag_mm)
         w = np.hanning(c.lag_smoothing_points + 2)[1:-1]
         closed = ctx.plan.surface_path.closed
-        ctx.lag_mm = convolve1d(raw, w / w.sum(), mode="wrap" if closed else "nearest")
+        lag = convolve1d(raw, w / w.sum(), mode="wrap" if closed else "nearest")
+        if c.hold_penetrated_lag and ctx.gamma_by_index and ctx.lag_mm is not None:
+            lag = np.where(self._gamma_by_point(ctx) >= c.gamma_th, ctx.lag_mm, lag)
+        ctx.lag_mm = lag
 
     def _mill(
         self, ctx: ControlContext, rig: Rig, pts: FloatArray, idx: IntArray, record: bool = True

@@ -376,12 +376,13 @@ def _first_segment_through(
     return ctx, segment_of(N, probes, closed=True) == 0
 
 
-def test_penetrated_points_get_no_deflection_compensation() -> None:
-    # Segment 0 is penetrated: it is milled again at its executed depth, with no lag added
-    # (a lag there would re-cut it deeper on every later pass); the others at target + lag.
+def test_without_the_hold_penetrated_points_get_no_deflection_compensation() -> None:
+    # Segment 0 is penetrated: with hold_penetrated_lag off it is milled again at its
+    # executed depth with no lag added; the others at target + lag.
     plan = _plan()
     rig = ShellRig(plan.surface_path.points.xyz, np.full(N, 0.34))
-    ctl = StateAdaptive(StateAdaptiveConfig(n_probes=4, spark_out_passes=0))
+    cfg = StateAdaptiveConfig(n_probes=4, spark_out_passes=0, hold_penetrated_lag=False)
+    ctl = StateAdaptive(cfg)
     ctx, pen = _first_segment_through(ctl, plan)
     ctl._begin_refinement(ctx)
     assert ctx.refinement_target_mm is not None
@@ -437,9 +438,7 @@ def test_a_held_lag_stays_at_penetrated_points_and_updates_elsewhere() -> None:
     # plus the lag it had, and that lag does not take up the walls' yield of this pass.
     plan = _plan()
     rig = YieldingRig(plan.surface_path.points.xyz, np.full(N, 0.34), np.full(N, 0.006))
-    cfg = StateAdaptiveConfig(
-        n_probes=4, spark_out_passes=0, lag_smoothing_points=1, hold_penetrated_lag=True
-    )
+    cfg = StateAdaptiveConfig(n_probes=4, spark_out_passes=0, lag_smoothing_points=1)
     ctl = StateAdaptive(cfg)
     ctx, pen = _first_segment_through(ctl, plan)
     ctl._begin_refinement(ctx)
@@ -523,16 +522,18 @@ def test_each_clearing_pass_goes_deeper_only_where_the_last_one_met_shell() -> N
     np.testing.assert_allclose(second[inner], 0.21 + 2.0 * yield_mm[inner], atol=1e-9)
 
 
-def test_the_clearing_pass_adds_no_lag_at_penetrated_points() -> None:
-    # As in refinement: segment 0 is through, its yield is the walls', so it is cleared at
-    # depth + clearing_pass_mm only; intact segments at that plus their lag.
-    plan = _plan()
-    rig = ShellRig(plan.surface_path.points.xyz, np.full(N, 0.34))
-    ctl = StateAdaptive(StateAdaptiveConfig(n_probes=4, clearing_pass_mm=0.01))
-    ctx, pen = _first_segment_through(ctl, plan)
-    seen = _record_follows(rig)
-    ctl._clear(ctx, rig)
-    commanded = R_D - seen[0][1:-2, 2]
-    np.testing.assert_allclose(commanded[pen], 0.21, atol=1e-9)
-    np.testing.assert_allclose(commanded[~pen], 0.23, atol=1e-9)
-    np.testing.assert_allclose(ctx.depth_mm, 0.21)
+def test_the_clearing_pass_treats_penetrated_points_as_refinement_does() -> None:
+    # Segment 0 is through: cleared at depth + clearing_pass_mm plus its held lag (default),
+    # or with none when the hold is off; intact segments at that plus their lag.
+    for hold, at_pen in ((True, 0.23), (False, 0.21)):
+        plan = _plan()
+        rig = ShellRig(plan.surface_path.points.xyz, np.full(N, 0.34))
+        cfg = StateAdaptiveConfig(n_probes=4, clearing_pass_mm=0.01, hold_penetrated_lag=hold)
+        ctl = StateAdaptive(cfg)
+        ctx, pen = _first_segment_through(ctl, plan)
+        seen = _record_follows(rig)
+        ctl._clear(ctx, rig)
+        commanded = R_D - seen[0][1:-2, 2]
+        np.testing.assert_allclose(commanded[pen], at_pen, atol=1e-9)
+        np.testing.assert_allclose(commanded[~pen], 0.23, atol=1e-9)
+        np.testing.assert_allclose(ctx.depth_mm, 0.21)

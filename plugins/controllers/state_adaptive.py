@@ -131,8 +131,9 @@ class StateAdaptiveConfig:
     lag_smoothing_points: int = 3  # Hanning window over the per-point lag
     # At a point judged penetrated, the lag stops updating (its yield is the walls' rubbing).
     # Held: it keeps the lag of its last intact pass, so the pass re-mills it at the command
-    # that executed its depth (the paper's clamp); not held: no lag there (docs/method.md).
-    hold_penetrated_lag: bool = False
+    # that executed its depth (the paper's clamp); not held: no lag there, which left hard
+    # spots' bridges. scripts/calibrate_controller.py, seeds 3000-3003 (docs/method.md)
+    hold_penetrated_lag: bool = True
 
     def __post_init__(self) -> None:
         if self.n_probes < 2:

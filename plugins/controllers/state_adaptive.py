@@ -600,7 +600,7 @@ class StateAdaptive(MillingController):
         c, plan = self.config, ctx.plan
         assert ctx.refinement_start_mm is not None and ctx.refinement_target_mm is not None
         target = ctx.refinement_target_mm
-        pts, idx = self._loop(ctx, target + self._lag_where_intact(ctx))
+        pts, idx = self._loop(ctx, target + self._pass_lag(ctx))
         rig.spindle.set_running(True)
         # Spark-out passes repeat the same target and engage only what the first one left:
         # neither their lower thrust (not evidence of breakthrough, so not recorded) nor
@@ -628,7 +628,7 @@ class StateAdaptive(MillingController):
         target = np.maximum(target, ctx.depth_mm)
         rig.spindle.set_running(True)
         for _ in range(c.clearing_passes):
-            pts, idx = self._loop(ctx, target + self._lag_where_intact(ctx))
+            pts, idx = self._loop(ctx, target + self._pass_lag(ctx))
             self._keep_lag(ctx, self._mill(ctx, rig, pts, idx))
         rig.spindle.set_running(False)
         ctx.depth_mm = target
@@ -650,10 +650,10 @@ class StateAdaptive(MillingController):
         pts = np.vstack([above, centres[order], centres[order[-1]] + (above - centres[0])])
         return pts, np.r_[-1, order, -1]
 
-    def _lag_where_intact(self, ctx: ControlContext) -> FloatArray | float:
-        """The deflection compensation of a pass after S_open, zero at penetrated points:
-        their yield is the walls' rubbing, and a lag there overcuts a through floor on every
-        pass (eggs 3000 and 3002, docs/method.md)."""
+    def _pass_lag(self, ctx: ControlContext) -> FloatArray | float:
+        """The deflection compensation of a pass after S_open. At penetrated points it is the
+        held lag (``hold_penetrated_lag``, ``_keep_lag``), or else zero: their yield is the
+        walls' rubbing, and a lag following it overcuts a through floor on every pass."""
         c = self.config
         if not c.lag_compensation or ctx.lag_mm is None:
             return 0.0

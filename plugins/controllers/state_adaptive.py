@@ -27,7 +27,8 @@ path before S_open (``survey_spacing_mm``), or with the survey off the first per
 inset contacts, both through ``surface_offsets``; probe points sit on the path's
 ``WindowQuadric``; ``spark_out_passes`` repeats each refinement pass at the same target; and
 ``lag_compensation`` commands each pass (open-loop layers after the first, and refinements)
-deeper by the deflection the last pass showed at each point, from the encoders' yield; and
+deeper by the deflection the last pass showed at each point, from the encoders' yield
+(held at its last intact value where penetrated, ``hold_penetrated_lag``); and
 ``clearing_pass_mm``, S_term's entry action, mills the whole path once that much deeper.
 
 Safety: depth never exceeds D_P + ``max_over_prior_mm`` anywhere (below the measured and the

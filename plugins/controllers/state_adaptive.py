@@ -110,7 +110,9 @@ class StateAdaptiveConfig:
     survey_spacing_mm: float = 0.4  # along the path (47 points on the 3 mm circle)
     survey_offset_mm: float = 0.12  # Delta d_c of the survey contacts
     survey_smoothing_points: int = 3  # Hanning window over the survey's interpolated offsets
-    spark_out_passes: int = 1  # repeats of each refinement pass at the same target
+    # repeats of each refinement pass at the same target; 0 since the held lag: the same 4/4
+    # calibration eggs in 37.8 sim min, not 47.0 (docs/method.md, fifth round)
+    spark_out_passes: int = 0
     # Our extension: S_term's entry action mills the whole path once this much deeper. Gamma_i
     # rises once a segment's flap has lost its support, before the last micrometres of its
     # groove are through (docs/method.md). scripts/calibrate_controller.py, seeds 3000..

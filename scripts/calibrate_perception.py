@@ -16,6 +16,16 @@ The chosen values then go, fixed, into the defaults of PerceptionExperimentConfi
 controller's perceiver is reference_stiffness).
 
     MUJOCO_GL=egl .venv/bin/python scripts/calibrate_perception.py [--eggs 8] [--seed 1000]
+
+``--specimen mouse`` runs the protocol on the mouse scans the cranial experiment does not use
+(it takes the first ``CranialConfig.scans`` by name; these are the rest), rig seeds ``--seed``
+.. (default 4000), the groove a circle of ``--radius`` (default 1.5 mm, the mouse task's)
+about ``MOUSE_SITE_MM``, ``--probes`` locations ``--inset`` inward. It also prints how the
+knee of the unsupported flap (the first force past which the stiffness drops) compares
+with the probes' forces, and how many states a probe damaged.
+
+    MUJOCO_GL=egl .venv/bin/python scripts/calibrate_perception.py --specimen mouse \
+        [--inset 0.8] [--probes 8] [--radius 1.5]
 """
 
 from __future__ import annotations
@@ -27,11 +37,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from biomill_core.interfaces import BoundaryPerceiver
+from biomill_core.paths import maga2017_dir
+from biomill_plugins.datasets.maga2017 import list_targets
+from biomill_plugins.experiments.cranial import CranialConfig
 from biomill_plugins.experiments.perception import (
     PerceptionExperimentConfig,
     StateRecord,
     histories,
     run_egg,
+    run_mouse,
 )
 from biomill_plugins.perception.stiffness import (
     AbsoluteConfig,
@@ -93,14 +107,36 @@ def shared_threshold(
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--specimen", choices=("egg", "mouse"), default="egg")
     ap.add_argument("--eggs", type=int, default=8)
-    ap.add_argument("--seed", type=int, default=1000)
+    ap.add_argument("--seed", type=int)
+    ap.add_argument("--inset", type=float, help="probe inset, mm (default: the experiment's)")
+    ap.add_argument("--probes", type=int, help="probe locations (default: egg 6, mouse 8)")
+    ap.add_argument("--radius", type=float, help="groove radius, mm (egg 3.0, mouse 1.5)")
     args = ap.parse_args()
-    cfg = PerceptionExperimentConfig()
+    mouse = args.specimen == "mouse"
+    base = PerceptionExperimentConfig()
+    cfg = PerceptionExperimentConfig(
+        n_probes=args.probes or (8 if mouse else base.n_probes),
+        sectors=8 if mouse else base.sectors,
+        contour_radius_mm=args.radius or (1.5 if mouse else base.contour_radius_mm),
+        probe_inset_mm=args.inset if args.inset is not None else base.probe_inset_mm,
+        # the vault slopes by up to ~30 deg at the window's flank: a 0.5 mm ball touches its
+        # uphill side up to ~80 um above the cell under its centre
+        approach_offset_mm=0.1 if mouse else base.approach_offset_mm,
+    )
     window = AbsoluteConfig().window
     records: list[StateRecord] = []
-    for s in range(args.seed, args.seed + args.eggs):
-        records.extend(run_egg(s, cfg))
+    if mouse:
+        names = sorted(r.name for r in list_targets(maga2017_dir(None)))[CranialConfig().scans :]
+        seed0 = 4000 if args.seed is None else args.seed
+        for j, name in enumerate(names):
+            records.extend(run_mouse(seed0 + j, name, cfg))
+    else:
+        seed0 = 1000 if args.seed is None else args.seed
+        names = [str(s) for s in range(seed0, seed0 + args.eggs)]
+        for s in range(seed0, seed0 + args.eggs):
+            records.extend(run_egg(s, cfg))
     k = np.array([start_end_stiffness(p, window)[1] for r in records for p in r.probes])
     t: NDArray[np.bool_] = np.array([p for r in records for p in r.penetrated], dtype=bool)
     neg: NDArray[np.bool_] = np.logical_not(t)
@@ -110,8 +146,11 @@ def main() -> None:
     rg, rt = gammas(ReferenceStiffness(RelativeConfig()), records)
     ref_th = shared_threshold(rg, t, rt, dt)
     out = {
-        "eggs": args.eggs,
-        "seeds": [args.seed, args.seed + args.eggs - 1],
+        "specimen": args.specimen,
+        "specimens": names,
+        "seeds": [seed0, seed0 + len(names) - 1],
+        "probe_inset_mm": cfg.probe_inset_mm,
+        "probe_damage_events": int(sum(r.probe_damage_events for r in records)),
         "probes": len(t),
         "penetrated": int(t.sum()),
         "gamma_th": round(gamma_th, 4),
@@ -130,7 +169,29 @@ def main() -> None:
         "k_end_intact_median": float(np.median(k[neg])) if bool(neg.any()) else None,
         "k_end_penetrated_median": float(np.median(k[t])) if bool(t.any()) else None,
     }
+    out.update(knee_forces(records, window))
     print(json.dumps(out))
+
+
+def knee_forces(records: list[StateRecord], window: float) -> dict[str, float | None]:
+    """Force at the end of the probes at penetrated locations, and the share of those whose
+    K_end fell below half their location's first K_end (the knee passed within the probe)."""
+    first: dict[tuple[int, int], float] = {}
+    f_end, dropped = [], []
+    for r in records:
+        for p, pen in zip(r.probes, r.penetrated, strict=True):
+            k_end = start_end_stiffness(p, window)[1]
+            k0 = first.setdefault((r.seed, p.path_index), k_end)
+            if pen:
+                f_end.append(float(p.force_n.max()))
+                dropped.append(k_end < 0.5 * k0)
+    if not f_end:
+        return {"penetrated_probe_force_max_median_n": None, "penetrated_knee_seen": None}
+    return {
+        "penetrated_probe_force_max_median_n": round(float(np.median(f_end)), 3),
+        "penetrated_probe_force_max_max_n": round(float(np.max(f_end)), 3),
+        "penetrated_knee_seen": round(float(np.mean(dropped)), 3),
+    }
 
 
 if __name__ == "__main__":

@@ -299,6 +299,20 @@ def test_outcome_incomplete_shallow_and_bridge() -> None:
     assert ev.outcome == "incomplete" and ev.bridge_cells > 0
 
 
+def test_a_region_the_scan_shows_no_bone_in_is_no_free_edge() -> None:
+    # A mouse vault's steep flanks have zero thickness in the height field (vertical rays
+    # miss them): unmilled, they must not count as a groove milled through.
+    from dataclasses import replace
+
+    tr = flat_truth(0.32)
+    x, _ = tr.grid.axes()
+    inner = np.where(x[None, :] > 1.5, tr.outer_z_mm, tr.inner_z_mm)
+    wp = rigid(Workpiece(replace(tr, inner_z_mm=inner)))
+    assert wp.support_loss(np.array([0.0, 0.0])) == 0.0
+    mill_circle(wp, 1.0, 0.34)  # a groove through all round: the flap inside is loose
+    assert wp.support_loss(np.array([0.2, 0.0])) > 0.95
+
+
 def test_probe_on_detached_flap_with_excess_force_damages() -> None:
     wp = rigid(Workpiece(flat_truth(0.32)))
     mill_circle(wp, 2.5, 0.34)

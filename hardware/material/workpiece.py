@@ -170,7 +170,7 @@ class Workpiece:
 
     def support_loss(self, xy: FloatArray) -> float:
         """Lambda in [0, 1]: of the directions (72 rays out to the support radius) in which a
-        groove lies near ``xy``, the fraction in which that groove is milled through
+        milled groove lies near ``xy``, the fraction in which that groove is milled through
         somewhere, each direction weighted by 1/s^p with s the distance at which its ray
         first meets the groove (the nearest boundary governs a plate's local stiffness).
         0 with no groove near."""
@@ -187,8 +187,12 @@ class Workpiece:
         top = self.top_z_mm[iy, ix]
         outer = self.truth.outer_z_mm[iy, ix]
         inner = self.truth.inner_z_mm[iy, ix]
-        groove = ok & (outer - top >= GROOVE_FRACTION * (outer - inner))
-        through = ok & (top <= inner + m.through_tol_mm)
+        # Only milled cells: where the scan shows no bone (a mouse vault's steep flanks,
+        # which vertical rays miss) the plate goes on out of the height field's view, and
+        # an unmilled cell is no free edge.
+        milled = ok & (top < outer)
+        groove = milled & (outer - top >= GROOVE_FRACTION * (outer - inner))
+        through = milled & (top <= inner + m.through_tol_mm)
         has_groove = groove.any(axis=1)
         if not has_groove.any():
             return 0.0
@@ -332,6 +336,11 @@ class Workpiece:
 
     def membrane_damaged(self) -> bool:
         return self._damage.events > 0
+
+    @property
+    def probe_damage_events(self) -> int:
+        """Probes so far that pushed an unsupported flap past the safe force."""
+        return self._damage.probe_events
 
     def detachable(self, contour_xy: ArrayLike) -> tuple[bool, int]:
         """Whether the flap inside the closed polygon ``contour_xy`` (N, 2) is free: after

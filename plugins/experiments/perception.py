@@ -34,7 +34,7 @@ from __future__ import annotations
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -48,6 +48,9 @@ from biomill_core.interfaces import BoundaryPerceiver, Experiment
 from biomill_core.registry import Registry
 from biomill_core.values import ProbeResponse
 from biomill_plugins.probing import ContactSettings, approach, probe
+
+if TYPE_CHECKING:
+    from biomill_hardware.specimens.truth import SpecimenTruth
 
 THROUGH_BELOW_MM = 0.01
 """A through arc's floor lies this far below the inner boundary (within the egg membrane's
@@ -111,7 +114,8 @@ class StateRecord:
     support_loss: list[float]
     detachable: bool
     through_fraction: float
-    damaged: bool = False
+    damaged: bool = False  # by this state or an earlier one
+    probe_damage_events: int = 0  # probes of this state past the safe force on a loose flap
     extra: dict[str, Any] = field(default_factory=dict)
 
 
@@ -138,16 +142,45 @@ def carve_groove(
     wp.top_z_mm[band] = np.minimum(wp.top_z_mm[band], profile[band])
 
 
+MOUSE_SITE_MM = (2.5, -2.0)
+"""Where the mouse protocol cuts its groove: (ML, AP) mm from Bregma in the specimen's
+stereotaxic frame, the centre of the mouse task's default circle (2.5 mm lateral, 2.0 mm
+posterior: the parietal bone)."""
+
+
 def run_egg(seed: int, c: PerceptionExperimentConfig) -> list[StateRecord]:
-    """All boundary states of one egg, probed through the MuJoCo rig."""
-    from biomill_hardware.material import Workpiece
-    from biomill_hardware.material.params import BURR_RADIUS_MM
-    from biomill_hardware.mujoco.backend import MujocoConfig, MujocoRig, true_burr, workpiece_of
+    """All boundary states of egg ``seed``, probed through the MuJoCo rig."""
     from biomill_hardware.mujoco.scene import WORKSPACE_CENTRE_R_MM
     from biomill_hardware.specimens import make_specimen
 
     holder = tuple(float(v) for v in WORKSPACE_CENTRE_R_MM)
     truth = make_specimen("egg", seed, holder_r_mm=holder)  # type: ignore[arg-type]
+    site = np.asarray(truth.landmarks["window_site"], dtype=np.float64).reshape(3)
+    return run_states(truth, seed, site[:2], c)
+
+
+def run_mouse(seed: int, scan: str, c: PerceptionExperimentConfig) -> list[StateRecord]:
+    """The same protocol on mouse scan ``scan`` (rig seed ``seed``), its groove about
+    ``MOUSE_SITE_MM``."""
+    from biomill_hardware.mujoco.scene import WORKSPACE_CENTRE_R_MM
+    from biomill_hardware.specimens import make_specimen
+    from biomill_plugins.datasets.maga2017 import BREGMA
+
+    holder = tuple(float(v) for v in WORKSPACE_CENTRE_R_MM)
+    truth = make_specimen("mouse", seed, scan=scan, holder_r_mm=holder)  # type: ignore[arg-type]
+    bregma = np.asarray(truth.landmarks[BREGMA], dtype=np.float64).reshape(3)
+    return run_states(truth, seed, bregma[:2] + np.array(MOUSE_SITE_MM), c)
+
+
+def run_states(
+    truth: SpecimenTruth, seed: int, centre: FloatArray, c: PerceptionExperimentConfig
+) -> list[StateRecord]:
+    """All boundary states of one specimen (``truth``) with its groove about ``centre``
+    (specimen xy, mm), probed through the MuJoCo rig."""
+    from biomill_hardware.material import Workpiece
+    from biomill_hardware.material.params import BURR_RADIUS_MM
+    from biomill_hardware.mujoco.backend import MujocoConfig, MujocoRig, true_burr, workpiece_of
+
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0x9E3]))
     rig = MujocoRig(MujocoConfig(settle_s=0.02), truth, seed, microscope=False)
     records: list[StateRecord] = []
@@ -156,8 +189,6 @@ def run_egg(seed: int, c: PerceptionExperimentConfig) -> list[StateRecord]:
         if not isinstance(wp, Workpiece):
             raise InputError("perception experiment needs the material model")
         burr = BURR_RADIUS_MM
-        site = np.asarray(truth.landmarks["window_site"], dtype=np.float64).reshape(3)
-        centre = site[:2]
         pose = truth.pose.matrix
         t_through = rng.uniform(0.0, 1.0, c.sectors)
         t_through = np.maximum(t_through, 1e-6)
@@ -183,6 +214,7 @@ def run_egg(seed: int, c: PerceptionExperimentConfig) -> list[StateRecord]:
             probes: list[ProbeResponse] = []
             pen: list[bool] = []
             lam: list[float] = []
+            events0 = wp.probe_damage_events
             for i, a in enumerate(ang):
                 u = np.array([np.cos(a), np.sin(a)])
                 xy = centre + (c.contour_radius_mm - c.probe_inset_mm) * u
@@ -217,6 +249,7 @@ def run_egg(seed: int, c: PerceptionExperimentConfig) -> list[StateRecord]:
                     detachable=bool(free),
                     through_fraction=float(np.mean(through)),
                     damaged=bool(wp.membrane_damaged()),
+                    probe_damage_events=wp.probe_damage_events - events0,
                 )
             )
     finally:
@@ -299,7 +332,7 @@ class PerceptionExperiment(Experiment):
         result["eggs"] = c.eggs
         result["states"] = len(records)
         result["detachable_states"] = int(sum(r.detachable for r in records))
-        result["probe_damage_states"] = int(sum(r.damaged for r in records))
+        result["probe_damage_events"] = int(sum(r.probe_damage_events for r in records))
         result["gamma_th"] = c.gamma_th
         result["wall_seconds"] = round(time.perf_counter() - t0, 1)
         return result
@@ -324,8 +357,10 @@ class PerceptionExperiment(Experiment):
             "paper: proposed local 100/100/100/1.000, global 98.73/100/95.24/0.976; "
             "baseline global recall 55.56, F1 0.714"
         )
-        if result.get("probe_damage_states"):
-            lines.append(f"states with probe damage: {result['probe_damage_states']}")
+        if result.get("probe_damage_events"):
+            lines.append(
+                f"probes past the safe force on a loose flap: {result['probe_damage_events']}"
+            )
         return "\n".join(lines)
 
 

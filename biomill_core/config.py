@@ -134,10 +134,14 @@ def resolve(registry: Registry, raw: Mapping[str, Any]) -> RunConfig:
     task_choice = Choice(
         task_name, parse_params(task_spec.config, task_table, f"task {task_name!r}")
     )
-    defaults = {
-        **GLOBAL_DEFAULTS,
-        **registry.get(Task, task_name, task_choice.config).default_components(),
-    }
+    the_task = registry.get(Task, task_name, task_choice.config)
+    defaults = {**GLOBAL_DEFAULTS, **the_task.default_components()}
+    calibrated = the_task.component_defaults()
+    unknown = sorted(set(calibrated) - set(defaults))
+    if unknown:
+        raise ConfigError(
+            f"task {task_name!r} calibrates {unknown[0]!r}, a role it has no default for"
+        )
 
     components: dict[str, Choice] = {}
     for role, kind in ROLES.items():
@@ -148,7 +152,9 @@ def resolve(registry: Registry, raw: Mapping[str, Any]) -> RunConfig:
         if not isinstance(name, str):
             raise ConfigError(f"{role}.name: expected a string, got {name!r}")
         spec = registry.spec(kind, name)
-        components[role] = Choice(name, parse_params(spec.config, table, f"{role} {name!r}"))
+        own = calibrated.get(role, {}) if name == defaults.get(role) else {}
+        params = {**own, **table}
+        components[role] = Choice(name, parse_params(spec.config, params, f"{role} {name!r}"))
     return RunConfig(seed=seed, task=task_choice, components=components)
 
 

@@ -298,6 +298,11 @@ class Task(Component, ABC):
     def default_components(self) -> Mapping[str, str]:
         """Role -> component name, for every role the run needs (including ``prior``)."""
 
+    def component_defaults(self) -> Mapping[str, Mapping[str, Any]]:
+        """Role -> parameters calibrated for this task's default component in that role,
+        used when the run keeps that component; the config's own values override them."""
+        return {}
+
     @abstractmethod
     def constraint(self, anatomy: Anatomy) -> TaskConstraint:
         """The contour P on S with its thickness profile D_P, placed from the landmarks."""

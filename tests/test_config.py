@@ -1,13 +1,19 @@
 from __future__ import annotations
 
+from collections.abc import Mapping
+from typing import Any
+
 import pytest
 
+from biomill_core.component import ComponentSpec
 from biomill_core.config import apply_overrides, resolve
 from biomill_core.errors import ConfigError, UsageError
+from biomill_core.hookspecs import hookimpl
+from biomill_core.interfaces import MillingController, Task
 from biomill_core.registry import Registry
 from biomill_plugins import recorders
 
-from doubles import DoublesPlugin
+from doubles import DoublesPlugin, ScriptedController, SquareConfig, SquareTask, StepsConfig
 
 
 @pytest.fixture()
@@ -21,6 +27,33 @@ def test_task_defaults_fill_every_role(registry: Registry) -> None:
     assert cfg.task.config.side_mm == 2.0  # an integer widens to a float
     assert cfg.components["controller"].name == "fake"
     assert cfg.components["recorder"].name == "null"
+
+
+class TunedSquare(SquareTask):
+    def component_defaults(self) -> Mapping[str, Mapping[str, Any]]:
+        return {"controller": {"steps": 3}}  # the scripted controller's, "calibrated" for it
+
+
+class TunedPlugin:
+    __name__ = "tuned"
+
+    @hookimpl
+    def biomill_components(self) -> list[ComponentSpec[Any, Any]]:
+        return [
+            ComponentSpec(Task, "tuned", TunedSquare, SquareConfig, "Calibrated square."),
+            ComponentSpec(MillingController, "other", ScriptedController, StepsConfig, "Other."),
+        ]
+
+
+def test_a_tasks_calibrated_parameters_apply_and_the_config_overrides_them() -> None:
+    registry = Registry.load([DoublesPlugin(), TunedPlugin(), recorders], entry_points=False)
+    assert resolve(registry, {"task": "square"}).components["controller"].config.steps == 2
+    assert resolve(registry, {"task": "tuned"}).components["controller"].config.steps == 3
+    raw = apply_overrides({"task": "tuned"}, ["controller.steps=7"])
+    assert resolve(registry, raw).components["controller"].config.steps == 7
+    # another controller than the task's default does not get the task's values
+    raw = apply_overrides({"task": "tuned"}, ["controller.name=other"])
+    assert resolve(registry, raw).components["controller"].config.steps == 2
 
 
 def test_overrides_set_params_and_names(registry: Registry) -> None:

@@ -25,7 +25,7 @@ knee of the unsupported flap (the first force past which the stiffness drops) co
 with the probes' forces, and how many states a probe damaged.
 
     MUJOCO_GL=egl .venv/bin/python scripts/calibrate_perception.py --specimen mouse \
-        [--inset 0.8] [--probes 8] [--radius 1.5]
+        [--inset 0.8] [--probes 8] [--radius 1.5] [--max-force 1.0]
 """
 
 from __future__ import annotations
@@ -113,6 +113,7 @@ def main() -> None:
     ap.add_argument("--inset", type=float, help="probe inset, mm (default: the experiment's)")
     ap.add_argument("--probes", type=int, help="probe locations (default: egg 6, mouse 8)")
     ap.add_argument("--radius", type=float, help="groove radius, mm (egg 3.0, mouse 1.5)")
+    ap.add_argument("--max-force", type=float, help="probe force limit, N (default 1.0)")
     args = ap.parse_args()
     mouse = args.specimen == "mouse"
     base = PerceptionExperimentConfig()
@@ -124,6 +125,7 @@ def main() -> None:
         # the vault slopes by up to ~30 deg at the window's flank: a 0.5 mm ball touches its
         # uphill side up to ~80 um above the cell under its centre
         approach_offset_mm=0.1 if mouse else base.approach_offset_mm,
+        probe_max_force_n=args.max_force or base.probe_max_force_n,
     )
     window = AbsoluteConfig().window
     records: list[StateRecord] = []
@@ -150,6 +152,7 @@ def main() -> None:
         "specimens": names,
         "seeds": [seed0, seed0 + len(names) - 1],
         "probe_inset_mm": cfg.probe_inset_mm,
+        "probe_max_force_n": cfg.probe_max_force_n,
         "probe_damage_events": int(sum(r.probe_damage_events for r in records)),
         "probes": len(t),
         "penetrated": int(t.sum()),

@@ -25,6 +25,7 @@ from biomill_plugins.controllers.state_adaptive import (
     g3,
     g4,
     probe_indices,
+    probe_point,
     refinement_target,
     segment_of,
     surface_offsets,
@@ -348,6 +349,23 @@ def test_window_quadric_places_points_and_normals_on_a_cap() -> None:
     g = np.c_[-on[:, 0] / 20 + 0.05, -on[:, 1] / 20]
     want_n = np.c_[-g, np.ones(2)] / np.linalg.norm(np.c_[-g, np.ones(2)], axis=1, keepdims=True)
     np.testing.assert_allclose(n, want_n, atol=2e-3)
+
+
+def test_a_probe_keeps_its_inset_from_the_grooves_floor_on_a_steep_cap() -> None:
+    # A mouse-like vault (R = 6.5 mm) under a 1.5 mm circle: at the rim the normals lean
+    # ~13 deg off the window's axis, so the floor 0.35 mm down lies ~0.08 mm inward of the
+    # surface point, and the probe must keep its inset from the floor, not from the surface.
+    a = np.linspace(0, 2 * np.pi, 160, endpoint=False)
+    x, y = 1.5 * np.cos(a), 1.5 * np.sin(a)
+    z = np.sqrt(6.5**2 - x**2 - y**2)
+    normals = np.c_[x, y, z] / 6.5
+    quad = WindowQuadric.fit(np.c_[x, y, z], normals, 1.0)
+    p, n, centroid = np.array([x[0], y[0], z[0]]), normals[0], np.c_[x, y, z].mean(axis=0)
+    floor = p - 0.35 * n
+    at = probe_point(quad, p, n, 0.35, centroid, 0.8)[0]
+    assert np.hypot(*(floor - at)[:2]) == pytest.approx(0.8, abs=0.01)
+    assert np.hypot(*(p - at)[:2]) == pytest.approx(0.8 + 0.35 * 1.5 / 6.5, abs=0.01)
+    assert abs(np.linalg.norm(at) - 6.5) < 0.005  # on the vault
 
 
 def _record_follows(rig: ShellRig) -> list[np.ndarray]:

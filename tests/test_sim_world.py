@@ -313,6 +313,23 @@ def test_a_region_the_scan_shows_no_bone_in_is_no_free_edge() -> None:
     assert wp.support_loss(np.array([0.2, 0.0])) > 0.95
 
 
+def test_a_probe_on_a_slope_is_borne_by_the_structure_where_it_touches() -> None:
+    # A 30 deg slope whose plate thickens along x: the ball's centre lies r sin 30 = 0.25 mm
+    # downhill (+x) of its contact, where the plate is 0.025 mm thicker (k_b ~ t^2: +18 %).
+    from dataclasses import replace
+
+    tr = flat_truth(0.32)
+    x, _ = tr.grid.axes()
+    outer = np.broadcast_to(-np.tan(np.radians(30.0)) * x[None, :], tr.grid.shape).copy()
+    inner = outer - np.clip(0.3 + 0.1 * x[None, :], 0.05, None)
+    wp = rigid(Workpiece(replace(tr, outer_z_mm=outer, inner_z_mm=inner)))
+    n = np.array([np.sin(np.radians(30.0)), 0.0, np.cos(np.radians(30.0))])
+    contact = np.array([0.0, 0.0, 0.0])
+    f = wp.probe(contact + (0.5 - 0.01) * n, 0.5)  # 10 um into the surface along n
+    assert np.linalg.norm(f) == pytest.approx(wp.local_k_b(contact[:2]) * 0.01, rel=0.05)
+    assert wp.local_k_b(contact[:2] + 0.25) > 1.1 * wp.local_k_b(contact[:2])
+
+
 def test_probe_on_detached_flap_with_excess_force_damages() -> None:
     wp = rigid(Workpiece(flat_truth(0.32)))
     mill_circle(wp, 2.5, 0.34)

@@ -250,12 +250,13 @@ class Workpiece:
             c_n = float(n @ np.asarray(compliance_mm_n, dtype=np.float64) @ n)
             mag, _ = self._balance(p, n, c_n, radius_mm)
             p = p + c_n * mag * n
-        delta = self.indentation(p, radius_mm)
+        delta = self.indentation(p, radius_mm) * n[2]  # along the normal, not the vertical
         if delta <= 0.0:
             return np.zeros(3)
-        mag = self.probe_force_magnitude(p[:2], delta)
+        at = _contact_xy(p, n, radius_mm)
+        mag = self.probe_force_magnitude(at, delta)
         m = self.params
-        if mag > m.safe_probe_force_n and self.support_loss(p[:2]) >= 0.5:
+        if mag > m.safe_probe_force_n and self.support_loss(at) >= 0.5:
             self._damage.events += 1
             self._damage.probe_events += 1
         out: FloatArray = mag * n
@@ -266,11 +267,13 @@ class Workpiece:
     ) -> tuple[float, int]:
         """Solve F = f(p_free + c_n F n) by bisection (F - f is monotone in F)."""
 
-        support = (self.local_k_b(p_free[:2]), self.support_loss(p_free[:2]))
+        at = _contact_xy(p_free, n, radius_mm)
+        support = (self.local_k_b(at), self.support_loss(at))
 
         def f(force: float) -> float:
             q = p_free + c_n * force * n
-            return self.probe_force_magnitude(q[:2], self.indentation(q, radius_mm), support)
+            delta = self.indentation(q, radius_mm) * n[2]
+            return self.probe_force_magnitude(q[:2], delta, support)
 
         hi = f(0.0)
         lo = 0.0
@@ -397,6 +400,14 @@ class Workpiece:
             sim_time_s=sim_time_s,
             wall_time_s=wall_time_s,
         )
+
+
+def _contact_xy(centre: FloatArray, n: FloatArray, radius_mm: float) -> FloatArray:
+    """Where a ball at ``centre`` touches a surface of normal ``n``: the structure's support
+    there, not under the ball's centre, bears the probe (on a 30 deg slope the two lie
+    r sin 30 = 0.25 mm apart for the 0.5 mm burr)."""
+    out: FloatArray = centre[:2] - radius_mm * n[:2]
+    return out
 
 
 def _inside_polygon(x: FloatArray, y: FloatArray, poly: FloatArray) -> NDArray[np.bool_]:

@@ -326,6 +326,28 @@ class WindowQuadric:
         return out
 
 
+def probe_point(
+    quad: WindowQuadric,
+    p: FloatArray,
+    n: FloatArray,
+    depth_mm: float,
+    centroid: FloatArray,
+    inset_mm: float,
+) -> FloatArray:
+    """The probe location (1, 3) for path point ``p``: ``inset_mm`` inward, across the
+    window's plane, of where the groove's floor lies at ``depth_mm`` along -``n``, then onto
+    the quadric. On a sloping window side (a mouse vault's flank, 30 deg) the burr's floor
+    lies d sin(tilt) inward of its surface point, ~0.15 mm at 0.3 mm depth: measured from the
+    surface point, a probe there lands on the groove's wall."""
+    axis = quad.basis[:, 2]
+    floor = p - depth_mm * n
+    inward = centroid - p
+    inward -= (inward @ axis) * axis
+    inward /= max(float(np.linalg.norm(inward)), 1e-9)
+    out: FloatArray = quad.project((floor + inset_mm * inward)[None])
+    return out
+
+
 def along_path(
     n_path: int, at: list[int], values: FloatArray, closed: bool, window: int
 ) -> FloatArray:
@@ -536,12 +558,15 @@ class StateAdaptive(MillingController):
         for i in probe_indices(len(path), c.n_probes):
             if ctx.gamma_by_index.get(i, 0.0) >= c.gamma_th:
                 continue  # penetrated earlier: keep its Gamma_i, do not probe again
-            p = path.points.xyz[i]
-            inward = centroid - p
-            inward -= (inward @ quad.basis[:, 2]) * quad.basis[:, 2]
-            inward /= max(float(np.linalg.norm(inward)), 1e-9)
             # The probe point sits on the remaining structure: the milled depth there is 0.
-            at = quad.project((p + c.probe_inset_mm * inward)[None])
+            at = probe_point(
+                quad,
+                path.points.xyz[i],
+                quad.normal(path.points.xyz[i][None])[0],
+                float(plan.thickness.depths_mm[i]),
+                centroid,
+                c.probe_inset_mm,
+            )
             normal = Directions(R, quad.normal(at))
             before = previous.get(i)
             if before is not None:

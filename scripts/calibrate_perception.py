@@ -22,7 +22,7 @@ controller's perceiver is reference_stiffness).
 .. (default 4000), the groove a circle of ``--radius`` (default 1.5 mm, the mouse task's)
 about ``MOUSE_SITE_MM``, ``--probes`` locations ``--inset`` inward. It also prints how the
 knee of the unsupported flap (the first force past which the stiffness drops) compares
-with the probes' forces, and how many states a probe damaged.
+with the probes' forces, and how many probe readings pushed a loose flap past the safe force.
 
     MUJOCO_GL=egl .venv/bin/python scripts/calibrate_perception.py --specimen mouse \
         [--inset 0.8] [--probes 8] [--radius 1.5] [--max-force 1.0]

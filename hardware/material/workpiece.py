@@ -342,7 +342,8 @@ class Workpiece:
 
     @property
     def probe_damage_events(self) -> int:
-        """Probes so far that pushed an unsupported flap past the safe force."""
+        """Probe force readings so far past the safe force on an unsupported flap (one per
+        control period while it lasts)."""
         return self._damage.probe_events
 
     def detachable(self, contour_xy: ArrayLike) -> tuple[bool, int]:

@@ -336,9 +336,9 @@ def probe_point(
 ) -> FloatArray:
     """The probe location (1, 3) for path point ``p``: ``inset_mm`` inward, across the
     window's plane, of where the groove's floor lies at ``depth_mm`` along -``n``, then onto
-    the quadric. On a sloping window side (a mouse vault's flank, 30 deg) the burr's floor
-    lies d sin(tilt) inward of its surface point, ~0.15 mm at 0.3 mm depth: measured from the
-    surface point, a probe there lands on the groove's wall."""
+    the quadric. Where the path's normal leans off the window's axis (a mouse window's rim,
+    ~13 deg) the floor lies d sin(lean) inward of the surface point, 0.08 mm at 0.35 mm:
+    measured from the surface point, the probe would sit that much nearer the groove."""
     axis = quad.basis[:, 2]
     floor = p - depth_mm * n
     inward = centroid - p

@@ -115,7 +115,7 @@ class StateRecord:
     detachable: bool
     through_fraction: float
     damaged: bool = False  # by this state or an earlier one
-    probe_damage_events: int = 0  # probes of this state past the safe force on a loose flap
+    probe_damage_events: int = 0  # this state's probe readings past the safe force, loose flap
     extra: dict[str, Any] = field(default_factory=dict)
 
 
@@ -359,7 +359,8 @@ class PerceptionExperiment(Experiment):
         )
         if result.get("probe_damage_events"):
             lines.append(
-                f"probes past the safe force on a loose flap: {result['probe_damage_events']}"
+                "probe readings past the safe force on a loose flap: "
+                f"{result['probe_damage_events']}"
             )
         return "\n".join(lines)
 

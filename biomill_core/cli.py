@@ -177,18 +177,32 @@ def demo(seed: int, record: str, as_json: bool) -> None:
     # report above (``biomill run`` exits 1 on a fault, for scripts).
 
 
-@cli.command(context_settings={"ignore_unknown_options": True, "allow_extra_args": True})
+@cli.command(
+    context_settings={"ignore_unknown_options": True, "allow_extra_args": True},
+    add_help_option=False,
+)
 @click.argument("name", required=False)
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
+@click.option("-h", "--help", "show_help", is_flag=True, help="Show NAME's options and exit.")
 @click.pass_context
-def experiment(ctx: click.Context, name: str | None, as_json: bool) -> None:
-    """Run experiment NAME; its options are the fields of its config (an unknown option
-    lists the valid ones)."""
+def experiment(ctx: click.Context, name: str | None, as_json: bool, show_help: bool) -> None:
+    """Run experiment NAME; its options are the fields of its config (``biomill experiment
+    NAME --help`` lists them)."""
     registry = _registry()
     names = registry.names(Experiment)
+    if show_help and name is None:
+        click.echo(ctx.get_help())
+        click.echo(f"\nExperiments: {', '.join(names) or '(none installed)'}")
+        return
     if name is None:
         raise UsageError(f"name an experiment; valid: {', '.join(names) or '(none installed)'}")
     spec = registry.spec(Experiment, name)
+    if show_help:
+        click.echo(f"Usage: biomill experiment {name} [OPTIONS]\n\n  {spec.description}\n")
+        click.echo("Options:")
+        click.echo(options_help(spec.config))
+        click.echo(f"  {'--json':<28} print the result as JSON")
+        return
     config = parse_cli_options(spec.config, ctx.args, f"experiment {name!r}")
     exp = registry.get(Experiment, name, config)
     result = exp.run(registry)
@@ -226,6 +240,28 @@ def parse_cli_options(config_type: type[Any], args: Sequence[str], where: str) -
             values[key] = value
         i += 2
     return parse_params(config_type, values, where)
+
+
+def options_help(config_type: type[Any]) -> str:
+    """One line per config field: its option, type and default (tuples repeat the option)."""
+    hints = typing.get_type_hints(config_type)
+    lines = []
+    for f in dataclasses.fields(config_type):
+        hint = hints[f.name]
+        default: Any = f.default if f.default is not dataclasses.MISSING else None
+        opt = "--" + f.name.replace("_", "-")
+        if hint is bool:
+            lines.append(f"  {opt:<28} flag")
+            continue
+        if typing.get_origin(hint) is tuple:
+            inner = typing.get_args(hint)[0]
+            kind = f"{getattr(inner, '__name__', inner)}, repeatable"
+            shown = " ".join(map(str, default or ())) or "(none)"
+        else:
+            kind = getattr(hint, "__name__", str(hint))
+            shown = repr(default) if isinstance(default, str) else str(default)
+        lines.append(f"  {opt:<28} {kind} (default {shown})")
+    return "\n".join(lines)
 
 
 def _wants_str(hint: Any) -> bool:

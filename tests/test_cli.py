@@ -60,3 +60,24 @@ def test_bad_config_file_is_one_line(tmp_path: Path) -> None:
     assert "unknown config key 'bogus_role'; valid: seed, task, backend" in out.stderr
     missing = _run("run", "anything", "--config", str(tmp_path / "nope.toml"))
     assert missing.returncode != 0 and "does not exist" in missing.stderr
+
+
+def test_an_experiments_help_lists_its_options_with_types_and_defaults() -> None:
+    out = _run("experiment", "window", "--help")
+    assert out.returncode == 0, out.stderr
+    assert "--trials                     int (default 20)" in out.stdout
+    assert "--controller                 str, repeatable (default open_loop state_adaptive)" in (
+        out.stdout
+    )
+    assert "--workers" in out.stdout and "--resume                     flag" in out.stdout
+
+
+def test_resuming_a_results_directory_of_another_campaign_names_the_difference(
+    tmp_path: Path,
+) -> None:
+    (tmp_path / "trials.jsonl").write_text(
+        json.dumps({"kind": "header", "experiment": "window", "version": "0", "config": {}}) + "\n"
+    )
+    out = _run("experiment", "window", "--out", str(tmp_path), "--resume", "--trials", "1")
+    assert out.returncode == 2
+    assert "cannot resume" in out.stderr and "version: '0' there" in out.stderr

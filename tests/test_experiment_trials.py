@@ -41,7 +41,7 @@ def test_window_runs_every_controller_on_the_same_specimens(
 ) -> None:
     rec = Recorder(damage_seeds=[1])
     monkeypatch.setattr(trials, "run_trial", rec)
-    cfg = window.WindowConfig(trials=3, shape_trials=2)
+    cfg = window.WindowConfig(trials=3, shape_trials=2, workers=1)
     out: dict[str, Any] = dict(window.Window(cfg).run(Registry.load()))
     assert set(out["controllers"]) == {"open_loop", "state_adaptive"}
     for summary in out["controllers"].values():
@@ -64,8 +64,7 @@ def test_window_runs_every_controller_on_the_same_specimens(
 def test_cranial_runs_every_geometry_on_each_scan(monkeypatch: pytest.MonkeyPatch) -> None:
     rec = Recorder()
     monkeypatch.setattr(trials, "run_trial", rec)
-    monkeypatch.setattr(cranial, "run_trial", rec)
-    cfg = cranial.CranialConfig(scans=2)
+    cfg = cranial.CranialConfig(scans=2, workers=1)
     out: dict[str, Any] = dict(cranial.Cranial(cfg).run(Registry.load()))
     assert out["targets"] == 2 and len(out["scans"]) == 2
     assert set(out["geometries"]) == set(cranial.GEOMETRIES)

@@ -22,7 +22,8 @@ from biomill_core.interfaces import Experiment
 from biomill_core.paths import maga2017_dir
 from biomill_core.registry import Registry
 from biomill_plugins.datasets.maga2017 import list_targets
-from biomill_plugins.experiments.trials import Trial, run_trial, summarise, table
+from biomill_plugins.experiments.campaign import CampaignOptions, Job, run_campaign, write_result
+from biomill_plugins.experiments.trials import summarise, table
 
 GEOMETRIES = ("circle", "obround", "square", "cross_suture_circle")
 DURA_TOLERANCES_MM = (0.005, 0.010, 0.015, 0.030)
@@ -31,7 +32,7 @@ DURA_TOLERANCES_MM = (0.005, 0.010, 0.015, 0.030)
 
 
 @dataclass(frozen=True)
-class CranialConfig:
+class CranialConfig(CampaignOptions):
     """``targets``: maga2017-layout directory ("" = the shared one); ``scans``: how many of
     its scans (in name order, 0 = all); ``geometry``: which window shapes; ``sets``: extra
     ``role.param=value`` overrides applied to every run."""
@@ -44,6 +45,7 @@ class CranialConfig:
     sets: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         if self.scans < 0:
             raise ValueError(f"scans must be >= 0 (0 = all), got {self.scans}")
         bad = [g for g in self.geometry if g not in GEOMETRIES]
@@ -71,19 +73,20 @@ class Cranial(Experiment):
             f"backend.targets_dir={root}",
             *c.sets,
         ]
+        jobs = {
+            (g, name): Job(
+                f"{g}/{name}", (*base, f"task.shape={g}", f"backend.scan={name}"), c.seed + k
+            )
+            for g in c.geometry
+            for k, name in enumerate(names)
+        }
+        done = run_campaign(registry, "cranial", c, list(jobs.values()))
         geometries: dict[str, Any] = {}
-        every: list[Trial] = []
         for g in c.geometry:
-            trials: list[Trial] = []
-            per_scan: dict[str, str] = {}
-            for k, name in enumerate(names):
-                t = run_trial(
-                    registry, [*base, f"task.shape={g}", f"backend.scan={name}"], c.seed + k
-                )
-                trials.append(t)
-                per_scan[name] = t.outcome
-            every += trials
+            trials = [done[jobs[g, name].key] for name in names]
+            per_scan = {name: t.outcome for name, t in zip(names, trials, strict=True)}
             geometries[g] = {**summarise(trials), "per_scan": per_scan}
+        every = list(done.values())
         sensitivity = {
             f"{tol * 1e3:.0f}um": {
                 "success": sum(t.outcome_at(tol) == "success" for t in every),
@@ -92,12 +95,14 @@ class Cranial(Experiment):
             }
             for tol in DURA_TOLERANCES_MM
         }
-        return {
+        result = {
             "geometries": geometries,
             "targets": len(names),
             "scans": names,
             "dura_tolerance_sensitivity": sensitivity,
         }
+        write_result(c, result)
+        return result
 
     def report(self, result: Mapping[str, Any]) -> str:
         return table(result["geometries"], f"cranial, {result['targets']} scans")

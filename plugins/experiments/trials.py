@@ -6,18 +6,19 @@ specimen depends only on its seed, never on the method.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from tqdm import tqdm
 
 from biomill_core.config import apply_overrides, resolve
 from biomill_core.registry import Registry
 from biomill_core.runloop import build, run_procedure
 
-OUTCOMES = ("success", "membrane_damage", "incomplete", "aborted")
+OUTCOMES = ("success", "membrane_damage", "incomplete", "aborted", "error")
+"""``error``: the trial raised (a defect, not an outcome of the method); its message is its
+fault."""
 
 
 @dataclass(frozen=True)
@@ -51,6 +52,27 @@ class Trial:
             },
         }
 
+    @classmethod
+    def from_row(cls, row: Mapping[str, Any]) -> Trial:
+        """A trial read back from its :meth:`row` (a results file)."""
+        ev = row.get("evaluation")
+        return cls(
+            seed=int(row["seed"]),
+            outcome=str(row["outcome"]),
+            refinement_iterations=int(row["refinement_iterations"]),
+            sim_minutes=float(row["sim_minutes"]),
+            wall_seconds=float(row["wall_seconds"]),
+            fault=row.get("fault"),
+            states=tuple(row.get("states", ())),
+            evaluation=None
+            if ev is None
+            else {k: (float("nan") if v is None else v) for k, v in ev.items()},
+        )
+
+    @classmethod
+    def failed(cls, seed: int, error: str) -> Trial:
+        return cls(seed, "error", 0, 0.0, 0.0, error, ())
+
     def outcome_at(self, damage_tol_mm: float) -> str:
         """The outcome had the spinning burr cut the membrane only past ``damage_tol_mm``
         below the inner boundary (the controller never sees the tolerance, so the run itself
@@ -81,15 +103,6 @@ def run_trial(registry: Registry, overrides: Sequence[str], seed: int) -> Trial:
     )
 
 
-def run_trials(
-    registry: Registry, overrides: Sequence[str], seeds: Sequence[int], label: str
-) -> list[Trial]:
-    return [
-        run_trial(registry, overrides, s)
-        for s in tqdm(seeds, desc=label, unit="trial", leave=False)
-    ]
-
-
 def summarise(trials: Sequence[Trial]) -> dict[str, Any]:
     """Rates as fractions in [0, 1], means over all trials, and the trials themselves."""
     n = len(trials)
@@ -99,6 +112,7 @@ def summarise(trials: Sequence[Trial]) -> dict[str, Any]:
         "membrane_damage_rate": rate["membrane_damage"],
         "incomplete_rate": rate["incomplete"],
         "aborted_rate": rate["aborted"],
+        "error_rate": rate["error"],
         "refinement_iterations_mean": float(np.mean([t.refinement_iterations for t in trials]))
         if n
         else 0.0,

@@ -15,11 +15,12 @@ from biomill_core.component import ComponentSpec
 from biomill_core.hookspecs import hookimpl
 from biomill_core.interfaces import Experiment
 from biomill_core.registry import Registry
-from biomill_plugins.experiments.trials import run_trials, summarise, table
+from biomill_plugins.experiments.campaign import CampaignOptions, Job, run_campaign, write_result
+from biomill_plugins.experiments.trials import summarise, table
 
 
 @dataclass(frozen=True)
-class WindowConfig:
+class WindowConfig(CampaignOptions):
     """``sets`` are extra ``role.param=value`` overrides applied to every run."""
 
     trials: int = 20
@@ -32,6 +33,7 @@ class WindowConfig:
     sets: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         if self.trials < 1 or self.shape_trials < 0:
             raise ValueError("trials must be >= 1 and shape_trials >= 0")
 
@@ -51,28 +53,35 @@ class Window(Experiment):
 
     def run(self, registry: Registry) -> Mapping[str, Any]:
         c = self.config
-        seeds = [c.seed + i for i in range(c.trials)]
         circle = [*self._base(), "task.shape=circle", f"task.radius_mm={c.radius_mm}"]
-        controllers = {
-            name: summarise(run_trials(registry, [*circle, f"controller.name={name}"], seeds, name))
+        groups: dict[str, list[Job]] = {
+            name: [
+                Job(f"{name}/{c.seed + i}", (*circle, f"controller.name={name}"), c.seed + i)
+                for i in range(c.trials)
+            ]
             for name in c.controller
         }
-        shapes: dict[str, Any] = {}
         shape_seeds = [c.seed + 500 + i for i in range(c.shape_trials)]
         for shape in ("square", "triangle") if c.shape_trials else ():
-            runs = run_trials(
-                registry,
-                [
-                    *self._base(),
-                    f"task.shape={shape}",
-                    "task.side_mm=4.0",
-                    f"controller.name={c.shape_controller}",
-                ],
-                shape_seeds,
-                shape,
+            sets = (
+                *self._base(),
+                f"task.shape={shape}",
+                "task.side_mm=4.0",
+                f"controller.name={c.shape_controller}",
             )
-            shapes[shape] = {"controller": c.shape_controller, **summarise(runs)}
-        return {"controllers": controllers, "shapes": shapes, "radius_mm": c.radius_mm}
+            groups[shape] = [Job(f"{shape}/{s}", sets, s) for s in shape_seeds]
+        done = run_campaign(registry, "window", c, [j for js in groups.values() for j in js])
+        per = {g: summarise([done[j.key] for j in js]) for g, js in groups.items()}
+        shapes = {
+            g: {"controller": c.shape_controller, **per[g]} for g in groups if g not in c.controller
+        }
+        result = {
+            "controllers": {g: per[g] for g in c.controller},
+            "shapes": shapes,
+            "radius_mm": c.radius_mm,
+        }
+        write_result(c, result)
+        return result
 
     def report(self, result: Mapping[str, Any]) -> str:
         out = [table(result["controllers"], f"circle r={result['radius_mm']} mm")]

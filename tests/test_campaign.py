@@ -1,0 +1,156 @@
+"""Campaigns: results independent of the worker count, kill-and-resume, failed trials, Ray.
+
+The unit of sampling is the trial; these use a cheap seeded stand-in for a procedure
+(``fake_trial``) so that they test the campaign machinery, not the pipeline.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from biomill_core.errors import UsageError
+from biomill_core.registry import Registry
+from biomill_plugins.experiments.campaign import (
+    RESULTS,
+    CampaignOptions,
+    Job,
+    run_campaign,
+)
+from biomill_plugins.experiments.trials import Trial
+
+EMPTY = Registry([])
+
+
+def fake_trial(registry: Registry, overrides: Sequence[str], seed: int) -> Trial:
+    """A trial whose outcome is a function of its seed and overrides alone."""
+    if "raise" in overrides:
+        raise RuntimeError(f"trial {seed} broke")
+    delay = [float(o.split("=")[1]) for o in overrides if o.startswith("sleep=")]
+    if delay:
+        time.sleep(delay[0])
+    rng = np.random.default_rng([seed, len(overrides)])
+    outcome = str(rng.choice(["success", "membrane_damage", "incomplete"]))
+    return Trial(
+        seed, outcome, int(rng.integers(0, 9)), float(rng.random()), 0.0, None, ("S_open",)
+    )
+
+
+def _jobs(n: int, *extra: str) -> list[Job]:
+    return [Job(f"t/{s}", ("a=1", *extra), s) for s in range(n)]
+
+
+def _rows(trials: dict[str, Trial]) -> dict[str, dict[str, object]]:
+    return {k: {**t.row(), "wall_seconds": None} for k, t in trials.items()}
+
+
+def test_results_do_not_depend_on_the_number_of_workers() -> None:
+    jobs = _jobs(6)
+    one = run_campaign(EMPTY, "fake", CampaignOptions(workers=1), jobs, fake_trial)
+    two = run_campaign(EMPTY, "fake", CampaignOptions(workers=2), jobs, fake_trial)
+    assert list(one) == [j.key for j in jobs] == list(two)
+    assert _rows(one) == _rows(two)
+    assert len({t.outcome for t in one.values()}) > 1  # the seeds do matter
+
+
+def test_a_trial_that_raises_is_recorded_and_the_campaign_goes_on(tmp_path: Path) -> None:
+    jobs = [*_jobs(2), Job("bad", ("raise",), 7)]
+    done = run_campaign(
+        EMPTY, "fake", CampaignOptions(workers=1, out=str(tmp_path)), jobs, fake_trial
+    )
+    assert done["bad"].outcome == "error"
+    assert done["bad"].fault is not None and "trial 7 broke" in done["bad"].fault
+    assert {done[k].outcome for k in ("t/0", "t/1")} <= {"success", "membrane_damage", "incomplete"}
+    rows = (tmp_path / RESULTS).read_text().splitlines()
+    assert len(rows) == 4 and json.loads(rows[-1])["outcome"] == "error"
+
+
+def test_an_existing_campaign_is_refused_without_resume_and_another_on_resume(
+    tmp_path: Path,
+) -> None:
+    run_campaign(EMPTY, "fake", CampaignOptions(workers=1, out=str(tmp_path)), _jobs(1), fake_trial)
+    with pytest.raises(UsageError, match="--resume"):
+        run_campaign(
+            EMPTY, "fake", CampaignOptions(workers=1, out=str(tmp_path)), _jobs(1), fake_trial
+        )
+    with pytest.raises(UsageError, match="experiment: 'fake' there, 'other' here"):
+        run_campaign(
+            EMPTY, "other", CampaignOptions(out=str(tmp_path), resume=True), _jobs(1), fake_trial
+        )
+    (tmp_path / RESULTS).write_text("not json\n")
+    with pytest.raises(Exception, match="not a results file"):
+        run_campaign(
+            EMPTY, "fake", CampaignOptions(out=str(tmp_path), resume=True), _jobs(1), fake_trial
+        )
+
+
+_CHILD = """
+import sys
+sys.path.insert(0, {tests!r})
+from test_campaign import EMPTY, _jobs, fake_trial
+from biomill_plugins.experiments.campaign import CampaignOptions, run_campaign
+run_campaign(EMPTY, "fake", CampaignOptions(workers=1, out={out!r}), _jobs(12, "sleep=0.4"),
+             fake_trial)
+"""
+
+
+def test_a_killed_campaign_resumes_with_nothing_lost_or_counted_twice(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    code = _CHILD.format(tests=str(Path(__file__).parent), out=str(out))
+    child = subprocess.Popen([sys.executable, "-c", code], start_new_session=True)
+    results = out / RESULTS
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        if results.exists() and len(results.read_text().splitlines()) >= 4:  # header + 3
+            break
+        time.sleep(0.05)
+    os.killpg(child.pid, signal.SIGKILL)
+    child.wait()
+    before = results.read_text().splitlines()
+    assert 4 <= len(before) < 13, "the kill came after the campaign ended"
+    with results.open("a") as f:
+        f.write('{"kind": "trial", "key": "t/11", "outc')  # a row cut short mid-write
+    jobs = _jobs(12, "sleep=0.4")
+    done = run_campaign(
+        EMPTY, "fake", CampaignOptions(workers=1, out=str(out), resume=True), jobs, fake_trial
+    )
+    after = [json.loads(line) for line in results.read_text().splitlines()]
+    keys = [r["key"] for r in after[1:]]
+    assert sorted(keys) == sorted(j.key for j in jobs)  # each trial once
+    assert [json.loads(line) for line in before] == after[: len(before)]  # kept as they were
+    fresh = run_campaign(EMPTY, "fake", CampaignOptions(workers=1), jobs, fake_trial)
+    assert _rows(done) == _rows(fresh)
+
+
+@pytest.mark.slow
+def test_the_same_trials_run_as_ray_tasks() -> None:
+    ray = pytest.importorskip("ray")
+    tests = str(Path(__file__).parent)  # Ray's workers import fake_trial from here
+    ray.init(
+        num_cpus=2,
+        include_dashboard=False,
+        log_to_driver=False,
+        runtime_env={"env_vars": {"PYTHONPATH": tests}},
+    )
+    try:
+        jobs = _jobs(4)
+        on_ray = run_campaign(EMPTY, "fake", CampaignOptions(ray="auto"), jobs, fake_trial)
+    finally:
+        ray.shutdown()
+    local = run_campaign(EMPTY, "fake", CampaignOptions(workers=1), jobs, fake_trial)
+    assert _rows(on_ray) == _rows(local)
+
+
+def test_an_unreachable_ray_cluster_fails_fast_with_a_clear_message() -> None:
+    pytest.importorskip("ray")
+    with pytest.raises(UsageError, match="cannot reach the Ray cluster"):
+        run_campaign(EMPTY, "fake", CampaignOptions(ray="127.0.0.1:1"), _jobs(1), fake_trial)

@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 from enum import Enum
 
 import numpy as np
+from numpy.typing import NDArray
 
 from biomill_core.arrays import FloatArray
 from biomill_core.values import (
@@ -60,6 +61,8 @@ class ControlContext:
     refinement_iterations: int = 0
     surface_offset_mm: FloatArray | None = None  # measured minus planned surface, per path point
     lag_mm: FloatArray | None = None  # the burr's deflection behind its command, per path point
+    thrust_n: FloatArray | None = None  # the last full refinement pass's axial thrust, per point
+    through_points: NDArray[np.bool_] | None = None  # points judged through by a thrust drop
     states: list[MillingState] = field(default_factory=list)
     fault: str | None = None
 

@@ -555,3 +555,57 @@ def test_the_clearing_pass_treats_penetrated_points_as_refinement_does() -> None
         np.testing.assert_allclose(commanded[pen], at_pen, atol=1e-9)
         np.testing.assert_allclose(commanded[~pen], 0.23, atol=1e-9)
         np.testing.assert_allclose(ctx.depth_mm, 0.21)
+
+
+def test_a_thrust_drop_marks_a_point_through_and_refinement_clamps_it() -> None:
+    # Unit: the path point. Point 5 loses 20 % of its thrust in one pass; point 9 loses 5 %
+    # a pass (each within the ratio, together past it); point 20's pass was too short to
+    # compare; the rest hold their thrust within 1 %.
+    cfg = StateAdaptiveConfig(n_probes=4, through_thrust_ratio=0.9, refine_step_mm=0.01)
+    ctl = StateAdaptive(cfg)
+    ctx = ctl.start(_plan())
+    step = np.full(N, 0.01)
+    rng = np.random.default_rng(0)
+    thrust = 2.0 * (1 + 0.005 * rng.standard_normal((4, N)))
+    thrust[1:, 5] = 1.6
+    thrust[:, 9] = 2.0 * 0.95 ** np.arange(4)
+    thrust[1:, 20] = 0.5
+    for k in range(4):
+        ctl._thrust_drop(ctx, thrust[k], np.where(np.arange(N) == 20, 0.001, step))
+        assert ctx.through_points is not None
+        if k == 1:
+            assert list(np.flatnonzero(ctx.through_points)) == [5]
+    assert ctx.through_points is not None
+    assert list(np.flatnonzero(ctx.through_points)) == [5, 9]
+    ctx.gamma_by_index = {i: 0.0 for i in probe_indices(N, 4)}
+    ctx.depth_mm = np.full(N, 0.2)
+    ctl._begin_refinement(ctx)
+    assert ctx.refinement_target_mm is not None
+    assert ctx.refinement_target_mm[5] == ctx.refinement_target_mm[9] == 0.2
+    assert ctx.refinement_target_mm[30] == pytest.approx(0.21)
+    off = StateAdaptive(StateAdaptiveConfig(n_probes=4))
+    ctx_off = off.start(_plan())
+    off._thrust_drop(ctx_off, thrust[0], step)
+    off._thrust_drop(ctx_off, thrust[1], step)
+    assert ctx_off.through_points is None  # switched off: the paper's per-segment clamp
+
+
+def test_thrust_guided_clearing_stops_where_each_point_shows_through() -> None:
+    # The clearing passes go Delta d_r deeper where no drop has shown yet, up to
+    # clearing_pass_mm; a point through before S_term is left alone.
+    plan = _plan()
+    rig = ShellRig(plan.surface_path.points.xyz, np.full(N, 0.34))
+    cfg = StateAdaptiveConfig(
+        n_probes=4, through_thrust_ratio=0.9, refine_step_mm=0.01, clearing_pass_mm=0.03
+    )
+    ctl = StateAdaptive(cfg)
+    ctx = ctl.start(plan)
+    ctx.depth_mm = np.full(N, 0.2)
+    ctx.through_points = np.arange(N) < 8
+    ctx.thrust_n = np.full(N, 2.0)
+    seen = _record_follows(rig)
+    ctl._clear(ctx, rig)
+    assert len(seen) == 3  # this rig's thrust never drops: the cap, in three passes
+    np.testing.assert_allclose(ctx.depth_mm[:8], 0.2)
+    np.testing.assert_allclose(ctx.depth_mm[8:], 0.23, atol=1e-12)
+    assert not rig.spindle.running

@@ -39,9 +39,10 @@ is refused and the run ends in S_term with the fault recorded (the run loop then
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
+from numpy.typing import NDArray
 from scipy.ndimage import convolve1d
 
 from biomill_core.arrays import FloatArray, IntArray
@@ -138,6 +139,12 @@ class StateAdaptiveConfig:
     # that executed its depth (the paper's clamp); not held: no lag there, which left hard
     # spots' bridges. scripts/calibrate_controller.py, seeds 3000-3003 (docs/method.md)
     hold_penetrated_lag: bool = True
+    # Our extension: a path point whose axial thrust in a refinement pass falls below this
+    # share of its thrust in the pass before (both a full Delta d_r deeper) is judged through
+    # and clamped like a penetrated segment (0: off, the paper's per-segment clamp). A probe's
+    # Gamma_i sees a whole segment's support; its floor can vary by 20-50 um along the segment
+    # (docs/method.md, ninth round), more than a dura allows.
+    through_thrust_ratio: float = 0.0
 
     def __post_init__(self) -> None:
         if self.n_probes < 2:
@@ -176,6 +183,11 @@ class StateAdaptiveConfig:
             raise ValueError("max_lag_mm and lag_gain must be >= 0")
         if self.clearing_pass_mm < 0 or self.clearing_passes < 0:
             raise ValueError("clearing_pass_mm and clearing_passes must be >= 0")
+        if not 0.0 <= self.through_thrust_ratio < 1.0:
+            raise ValueError(
+                "through_thrust_ratio must lie in [0, 1) (0 = off), "
+                f"got {self.through_thrust_ratio}"
+            )
         if self.spark_out_passes < 0:
             raise ValueError(f"spark_out_passes must be >= 0, got {self.spark_out_passes}")
         if self.surface_slope_weight < 0 or self.max_surface_offset_mm <= 0:
@@ -403,6 +415,13 @@ def uncertainty(
     return Uncertainty(sigma_g, sigma_d, sigma_b, c.weights)
 
 
+class _Pass(NamedTuple):
+    """What one milling pass showed at every path point."""
+
+    yield_mm: FloatArray
+    thrust_n: FloatArray
+
+
 # ---------------------------------------------------------------- the controller
 
 
@@ -451,7 +470,7 @@ class StateAdaptive(MillingController):
                 pts = pts + ctx.surface_offset_mm[idx, None] * normals
             if c.lag_compensation and ctx.lag_mm is not None:
                 pts = pts - ctx.lag_mm[idx, None] * normals
-            self._keep_lag(ctx, self._mill(ctx, rig, pts, idx))
+            self._keep_lag(ctx, self._mill(ctx, rig, pts, idx).yield_mm)
         ctx.depth_mm = np.maximum(ctx.depth_mm, plan.layer_depths_mm[j])
         ctx.layer += 1
         u = uncertainty(c, plan, ctx.depth_mm, None)
@@ -594,6 +613,13 @@ class StateAdaptive(MillingController):
             )
             self._keep_surface_offsets(ctx, off, rec)
 
+    def _penetrated(self, ctx: ControlContext) -> NDArray[np.bool_]:
+        """Path points judged through: in a penetrated segment, or by their own thrust."""
+        out: NDArray[np.bool_] = self._gamma_by_point(ctx) >= self.config.gamma_th
+        if ctx.through_points is not None:
+            out = out | ctx.through_points
+        return out
+
     def _gamma_by_point(self, ctx: ControlContext) -> FloatArray:
         """Every path point's Gamma_i: that of the probe whose segment it lies in."""
         path = ctx.plan.surface_path
@@ -605,6 +631,8 @@ class StateAdaptive(MillingController):
         c, plan = self.config, ctx.plan
         path = plan.surface_path
         gamma_point = self._gamma_by_point(ctx)
+        if ctx.through_points is not None:  # a point through by its thrust is penetrated
+            gamma_point = np.where(ctx.through_points, 1.0, gamma_point)
         start = ctx.depth_mm.copy()
         target = refinement_target(
             start, gamma_point, c.gamma_th, c.refine_step_mm, c.hanning_points, path.closed
@@ -634,7 +662,9 @@ class StateAdaptive(MillingController):
         # Spark-out passes repeat the same target and engage only what the first one left:
         # neither their lower thrust (not evidence of breakthrough, so not recorded) nor
         # their smaller yield predicts the next full pass.
-        self._keep_lag(ctx, self._mill(ctx, rig, pts, idx))
+        done = self._mill(ctx, rig, pts, idx)
+        self._keep_lag(ctx, done.yield_mm)
+        self._thrust_drop(ctx, done.thrust_n, target - ctx.refinement_start_mm)
         for _ in range(c.spark_out_passes):
             self._mill(ctx, rig, pts, idx, record=False)
         ctx.depth_mm = np.maximum(ctx.depth_mm, target)
@@ -646,21 +676,37 @@ class StateAdaptive(MillingController):
 
     def _clear(self, ctx: ControlContext, rig: Rig) -> None:
         """``clearing_passes`` passes ``clearing_pass_mm`` deeper along the whole path, within
-        the depth limit, each compensated by the yield of the pass before where intact."""
+        the depth limit, each compensated by the yield of the pass before where intact. With
+        ``through_thrust_ratio``, passes of Delta d_r instead, each only where no thrust drop
+        has shown the point through yet, until every point has or ``clearing_pass_mm`` is
+        reached."""
         c, plan = self.config, ctx.plan
         if c.clearing_pass_mm <= 0 or c.clearing_passes == 0:
             return
         limit = plan.thickness.depths_mm + c.max_over_prior_mm
         offset = ctx.surface_offset_mm if ctx.surface_offset_mm is not None else 0.0
         # the limit below the measured surface and the planned one alike, as in refinement
-        target = np.minimum(ctx.depth_mm + c.clearing_pass_mm, np.minimum(limit, limit + offset))
-        target = np.maximum(target, ctx.depth_mm)
+        cap = np.minimum(ctx.depth_mm + c.clearing_pass_mm, np.minimum(limit, limit + offset))
+        cap = np.maximum(cap, ctx.depth_mm)
         rig.spindle.set_running(True)
-        for _ in range(c.clearing_passes):
-            pts, idx = self._loop(ctx, target + self._pass_lag(ctx))
-            self._keep_lag(ctx, self._mill(ctx, rig, pts, idx))
+        if c.through_thrust_ratio > 0.0:
+            for _ in range(int(np.ceil(c.clearing_pass_mm / c.refine_step_mm - 1e-9))):
+                through = ctx.through_points
+                step = np.minimum(ctx.depth_mm + c.refine_step_mm, cap)
+                target = step if through is None else np.where(through, ctx.depth_mm, step)
+                if np.all(target <= ctx.depth_mm + 1e-9):
+                    break
+                pts, idx = self._loop(ctx, target + self._pass_lag(ctx))
+                done = self._mill(ctx, rig, pts, idx)
+                self._keep_lag(ctx, done.yield_mm)
+                self._thrust_drop(ctx, done.thrust_n, target - ctx.depth_mm)
+                ctx.depth_mm = target
+        else:
+            for _ in range(c.clearing_passes):
+                pts, idx = self._loop(ctx, cap + self._pass_lag(ctx))
+                self._keep_lag(ctx, self._mill(ctx, rig, pts, idx).yield_mm)
+            ctx.depth_mm = cap
         rig.spindle.set_running(False)
-        ctx.depth_mm = target
 
     def _loop(self, ctx: ControlContext, depth_mm: FloatArray) -> tuple[FloatArray, IntArray]:
         """One pass along the path at ``depth_mm`` below the measured surface: in from above
@@ -688,7 +734,28 @@ class StateAdaptive(MillingController):
             return 0.0
         if not ctx.gamma_by_index or c.hold_penetrated_lag:
             return ctx.lag_mm  # nothing known through yet, or held at penetrated points
-        return np.where(self._gamma_by_point(ctx) >= c.gamma_th, 0.0, ctx.lag_mm)
+        return np.where(self._penetrated(ctx), 0.0, ctx.lag_mm)
+
+    def _thrust_drop(self, ctx: ControlContext, thrust_n: FloatArray, step_mm: FloatArray) -> None:
+        """Mark the points whose thrust fell below ``through_thrust_ratio`` of their highest
+        thrust in the passes before. Only passes that went at least a fifth of Delta d_r
+        deeper there are compared; the thrust hardly depends on the step (passes from 3 to 29
+        um deep read within 1 %, docs/method.md)."""
+        c = self.config
+        if c.through_thrust_ratio <= 0.0:
+            return
+        now = np.where(step_mm >= 0.2 * c.refine_step_mm, thrust_n, np.nan)
+        if ctx.through_points is None:
+            ctx.through_points = np.zeros(len(now), dtype=bool)
+        if ctx.thrust_n is None:
+            ctx.thrust_n = now
+            return
+        with np.errstate(invalid="ignore"):
+            ratio = now / ctx.thrust_n
+            drop = np.isfinite(ratio) & (ctx.thrust_n > 0) & (ratio < c.through_thrust_ratio)
+        ctx.through_points = ctx.through_points | drop
+        # against the highest intact thrust so far: a drop spread over passes counts too
+        ctx.thrust_n = np.where(ctx.through_points, ctx.thrust_n, np.fmax(ctx.thrust_n, now))
 
     def _keep_lag(self, ctx: ControlContext, yield_mm: FloatArray) -> None:
         """The next pass's deflection compensation from this pass's per-point yield."""
@@ -700,18 +767,19 @@ class StateAdaptive(MillingController):
         closed = ctx.plan.surface_path.closed
         lag = convolve1d(raw, w / w.sum(), mode="wrap" if closed else "nearest")
         if c.hold_penetrated_lag and ctx.gamma_by_index and ctx.lag_mm is not None:
-            lag = np.where(self._gamma_by_point(ctx) >= c.gamma_th, ctx.lag_mm, lag)
+            lag = np.where(self._penetrated(ctx), ctx.lag_mm, lag)
         ctx.lag_mm = lag
 
     def _mill(
         self, ctx: ControlContext, rig: Rig, pts: FloatArray, idx: IntArray, record: bool = True
-    ) -> FloatArray:
+    ) -> _Pass:
         """One spinning pass through ``pts`` ({R}; ``idx`` the path point of each, -1 for the
         moves in and out), guarded by the milling force limit. The F/T stream of the pass,
         averaged over the readings nearest each of the N_p sampling locations, becomes that
         pass's ``MillingSample``s (the evidence of a passive perceiver) when ``record``.
         Returns the servo's mean yield along the path normal at every path point (mm, > 0:
-        the burr was held above its command; 0 where no sample fell)."""
+        the burr was held above its command; 0 where no sample fell) and the mean axial
+        thrust there (N; NaN where no reading fell)."""
         c = self.config
         start = rig.arm.tip().xyz[0]
         t0 = rig.now_s()
@@ -742,9 +810,17 @@ class StateAdaptive(MillingController):
             total = np.bincount(at[ok], weights=y_n, minlength=n_path)
             count = np.bincount(at[ok], minlength=n_path)
             yield_mm = np.where(count > 0, total / np.maximum(count, 1), 0.0)
-        if not record:
-            return yield_mm
         at_f = nearest(np.array([w.time_s for w in readings]))
+        if len(readings):
+            ok_f = at_f >= 0
+            axial = -np.array([w.force_n[2] for w in readings])[ok_f]  # {Tool} z: out of the tool
+            count_f = np.bincount(at_f[ok_f], minlength=n_path)
+            total_f = np.bincount(at_f[ok_f], weights=axial, minlength=n_path)
+            thrust = np.where(count_f > 0, total_f / np.maximum(count_f, 1), np.nan)
+        else:
+            thrust = np.full(n_path, np.nan)
+        if not record:
+            return _Pass(yield_mm, thrust)
         for m in probe_indices(n_path, c.n_probes):
             near = [w for w, a in zip(readings, at_f.tolist(), strict=True) if a == m]
             if near:
@@ -755,7 +831,7 @@ class StateAdaptive(MillingController):
                 )
                 ctx.milling.append(MillingSample(m, ctx.passes, mean))
         ctx.passes += 1
-        return yield_mm
+        return _Pass(yield_mm, thrust)
 
     def _log(self, ctx: ControlContext, rec: Recorder) -> None:
         rec.text("controller/state", ctx.state.value)

@@ -79,7 +79,7 @@ def test_one_small_trial_gives_the_schema_and_stays_safe(monkeypatch: pytest.Mon
         assert set(r["mae_mm"]) == {"mean", "std"}
         assert len(r["per_point"]) == 4 and all(math.isfinite(x) for x in r["per_point"])
         assert r["rmse_mm"] >= r["mae_mm"]["mean"] > 0.0 and r["seconds"] > 0.0
-    assert 0.0 <= result["paired_t_p"] <= 1.0
+    assert result["paired_t_p"] is None  # one trial: no paired test (the unit is the trial)
     assert "hybrid" in exp.report(result)
 
     # Safety over every move: spindle off, nothing removed, the burr (r_d = 0.5 mm) never
@@ -94,3 +94,18 @@ def test_one_small_trial_gives_the_schema_and_stays_safe(monkeypatch: pytest.Mon
     # Where the burr really was after each move (loaded, deflected): the contacts pressed it
     # only micrometres into the surface (vertical height >= r_d on any slope when touching).
     assert height_above_surface(truth, tips).min() > 0.5 - 0.05
+
+
+def test_the_paired_test_samples_trials_not_path_points() -> None:
+    # Three trials of 20 points: hybrid better by 0.01 mm at every point of two trials and
+    # worse by 0.005 at the third. Per point that would be 60 samples and p ~ 1e-5; per
+    # trial it is three, and no evidence.
+    from biomill_plugins.experiments.calibration import _paired_p
+
+    rng = np.random.default_rng(1)
+    vision = 0.1 + 0.001 * rng.standard_normal((3, 20))
+    hybrid = vision - np.array([[0.01], [0.01], [-0.005]])
+    p = _paired_p(vision, hybrid)
+    assert p is not None and p > 0.3
+    strong = _paired_p(vision, vision - 0.01 - 0.001 * rng.random((3, 20)))
+    assert strong is not None and strong < 0.01

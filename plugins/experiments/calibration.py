@@ -153,13 +153,19 @@ def _summary(err: FloatArray) -> dict[str, Any]:
     }
 
 
-def _paired_p(a: FloatArray, b: FloatArray) -> float:
-    """Paired t-test of the absolute errors over the points both references measured."""
-    x, y = np.abs(a).ravel(), np.abs(b).ravel()
+def _paired_p(a: FloatArray, b: FloatArray) -> float | None:
+    """Paired t-test of two calibrations' errors (trials, points); the unit of sampling is
+    the trial: its mean absolute error over the points both references measured. A trial's
+    points share its specimen, stereo calibration and transform, so they are not independent
+    samples. None below two trials."""
+    x, y = np.abs(a), np.abs(b)
     ok = np.isfinite(x) & np.isfinite(y)
-    if ok.sum() < 2:
-        return float("nan")
-    return float(stats.ttest_rel(x[ok], y[ok]).pvalue)
+    keep = ok.any(axis=1)
+    if keep.sum() < 2:
+        return None
+    mx = np.array([x[i][ok[i]].mean() for i in np.flatnonzero(keep)])
+    my = np.array([y[i][ok[i]].mean() for i in np.flatnonzero(keep)])
+    return float(stats.ttest_rel(mx, my).pvalue)
 
 
 class CalibrationExperiment(Experiment):
@@ -242,6 +248,7 @@ class CalibrationExperiment(Experiment):
         tru = {n: np.array([t[n]["truth"] for t in trials]) for n in NAMES}
         result["paired_t_p"] = _paired_p(err["vision_only"], err["hybrid"])
         result["truth_reference"]["paired_t_p"] = _paired_p(tru["vision_only"], tru["hybrid"])
+        result["paired_t_unit"] = "trial (its mean absolute error over the path points)"
         result["contacts"] = c.contacts
         result["trials"] = c.trials
         result["setup"] = {
@@ -267,9 +274,10 @@ class CalibrationExperiment(Experiment):
                 f"{r['rmse_mm']:>10.3f} {t['mae_mm']['mean']:>8.3f} +/- {t['mae_mm']['std']:.3f} "
                 f"{t['rmse_mm']:>12.3f} {r['seconds']:>8.1f}"
             )
+        p, pt = result["paired_t_p"], result["truth_reference"]["paired_t_p"]
         lines.append(
-            f"paired t-test p = {result['paired_t_p']:.2g} "
-            f"[truth: {result['truth_reference']['paired_t_p']:.2g}]"
+            f"paired t-test over trials p = {'n/a' if p is None else f'{p:.2g}'} "
+            f"[truth: {'n/a' if pt is None else f'{pt:.2g}'}]"
         )
         return "\n".join(lines)
 

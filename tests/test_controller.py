@@ -609,3 +609,46 @@ def test_thrust_guided_clearing_stops_where_each_point_shows_through() -> None:
     np.testing.assert_allclose(ctx.depth_mm[:8], 0.2)
     np.testing.assert_allclose(ctx.depth_mm[8:], 0.23, atol=1e-12)
     assert not rig.spindle.running
+
+
+def test_the_loosening_press_reaches_its_force_at_every_location_with_the_spindle_off() -> None:
+    # Unit: the probe location. After termination each location is pressed from its last
+    # contact until the force passes loosen_force_n (this shell: k_b 30 N/mm, so one 2 um
+    # step adds 0.06 N), never deeper than loosen_depth_mm past contact.
+    plan = _plan()
+    rig = ShellRig(plan.surface_path.points.xyz, np.full(N, 0.34))
+    cfg = StateAdaptiveConfig(
+        n_probes=8, refine_step_mm=0.02, probe_depth_mm=0.03, probe_step_mm=0.002
+    )
+    ctl = StateAdaptive(cfg)
+    ctx = ctl.start(plan)
+    perceiver = RelativeStiffness(RelativeConfig())
+    while not ctx.state.terminal and ctx.k < 200:
+        ctl.step(ctx, rig, perceiver, NullRecorder(NoConfig()))
+    assert ctx.state is MillingState.TERM
+    forces: list[tuple[float, float, bool]] = []
+    read = rig._ft.read
+
+    def spy() -> Wrench:
+        w = read()
+        forces.append(
+            (float(np.linalg.norm(w.force_n)), float(rig._arm._tip[2]), rig.spindle.running)
+        )
+        return w
+
+    rig._ft.read = spy  # type: ignore[method-assign]
+    press = StateAdaptive(dataclasses.replace(cfg, loosen_force_n=0.3, loosen_depth_mm=0.05))
+    press._loosen(ctx, rig, NullRecorder(NoConfig()))
+    f = np.array([x[0] for x in forces])
+    assert not any(x[2] for x in forces)
+    peaks = [
+        run.max()
+        for run in np.split(f, np.flatnonzero(np.diff((f > 0.05).astype(int)) == -1) + 1)
+        if run.max() > 0.1  # not the contacts found on the way in (~0.06 N)
+    ]
+    assert len(peaks) == len({p.path_index for p in ctx.probes}) == 8
+    assert all(0.3 <= p <= 0.3 + 0.06 + 1e-9 for p in peaks)
+    lowest = min(x[1] for x in forces)
+    assert lowest >= R_D - 0.05 - 0.01  # within loosen_depth_mm (and a contact step) of z = 0
+    with pytest.raises(ValueError, match="loosen_force_n must lie in"):
+        StateAdaptiveConfig(loosen_force_n=2.0)

@@ -145,13 +145,6 @@ class StateAdaptiveConfig:
     # Gamma_i sees a whole segment's support; its floor can vary by 20-50 um along the segment
     # (docs/method.md, ninth round), more than a dura allows.
     through_thrust_ratio: float = 0.0
-    # Our extension: S_term's last action presses the flap at every probe location up to this
-    # force (N), at most ``loosen_depth_mm`` past contact, so that a ligament of a few
-    # micrometres left in a loose groove breaks, as a surgeon presses a loose flap before
-    # lifting it (0: off). A real flap's bridges carry the whole push; the world's
-    # reduced model spreads it (hardware/material/ligament.py), so it is no easier there.
-    loosen_force_n: float = 0.0
-    loosen_depth_mm: float = 0.05
 
     def __post_init__(self) -> None:
         if self.n_probes < 2:
@@ -195,13 +188,6 @@ class StateAdaptiveConfig:
                 "through_thrust_ratio must lie in [0, 1) (0 = off), "
                 f"got {self.through_thrust_ratio}"
             )
-        if not 0.0 <= self.loosen_force_n <= self.probe_max_force_n:
-            raise ValueError(
-                f"loosen_force_n must lie in [0, probe_max_force_n = {self.probe_max_force_n}] "
-                f"(0 = off), got {self.loosen_force_n}"
-            )
-        if self.loosen_depth_mm <= 0:
-            raise ValueError(f"loosen_depth_mm must be > 0, got {self.loosen_depth_mm}")
         if self.spark_out_passes < 0:
             raise ValueError(f"spark_out_passes must be >= 0, got {self.spark_out_passes}")
         if self.surface_slope_weight < 0 or self.max_surface_offset_mm <= 0:
@@ -559,7 +545,6 @@ class StateAdaptive(MillingController):
         ctx.uncertainty = u
         if g2(ctx.boundary.gamma_trans, u.u_k, c.gamma_th, c.u_term):
             self._clear(ctx, rig)
-            self._loosen(ctx, rig, rec)
             ctx.enter(MillingState.TERM)
             return
         if ctx.refinement_iterations >= c.max_refinements:
@@ -722,34 +707,6 @@ class StateAdaptive(MillingController):
                 self._keep_lag(ctx, self._mill(ctx, rig, pts, idx).yield_mm)
             ctx.depth_mm = cap
         rig.spindle.set_running(False)
-
-    def _loosen(self, ctx: ControlContext, rig: Rig, rec: Recorder) -> None:
-        """Press the flap at every probe location up to ``loosen_force_n`` (spindle off),
-        from just above the location's last contact; the curves are logged, not perceived."""
-        c = self.config
-        if c.loosen_force_n <= 0.0:
-            return
-        rig.spindle.set_running(False)
-        press = ContactSettings(
-            threshold_n=c.contact_threshold_n,
-            confirm_s=c.contact_confirm_s,
-            step_mm=c.approach_step_mm,
-            max_force_n=c.loosen_force_n,
-        )
-        last = {p.path_index: p for p in ctx.probes}
-        for i, before in sorted(last.items()):
-            contact = approach(
-                rig,
-                before.location,
-                before.normal,
-                c.reprobe_offset_mm,
-                ctx.plan.burr_radius_mm,
-                c.contact,
-            )
-            resp = probe(rig, contact, before.normal, c.loosen_depth_mm, i, press)
-            rec.curve(
-                f"perception/loosen_{i}", resp.displacement_mm.tolist(), resp.force_n.tolist()
-            )
 
     def _loop(self, ctx: ControlContext, depth_mm: FloatArray) -> tuple[FloatArray, IntArray]:
         """One pass along the path at ``depth_mm`` below the measured surface: in from above

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, Union
 
+from biomill_core.checks import check_config
 from biomill_core.component import Component
 from biomill_core.errors import ConfigError, InputError
 from biomill_core.interfaces import (
@@ -121,8 +122,8 @@ def resolve(registry: Registry, raw: Mapping[str, Any]) -> RunConfig:
     if unknown:
         raise ConfigError(f"unknown config key {unknown[0]!r}; valid: {', '.join(TOP_LEVEL)}")
     seed = raw.get("seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, int):
-        raise ConfigError(f"seed: expected an integer, got {seed!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ConfigError(f"seed: expected a non-negative integer, got {seed!r}")
 
     task_table = _table(raw, "task")
     task_name = task_table.pop("name", None)
@@ -178,9 +179,11 @@ def parse_params(config_type: type[Any], params: Mapping[str, Any], where: str) 
             raise ConfigError(f"unknown key {key!r} for {where}; valid: {valid}")
         values[key] = convert(value, hints[key], f"{where}: {key}")
     try:
-        return config_type(**values)
+        config = config_type(**values)
+        check_config(config)
     except (ValueError, InputError) as exc:
         raise ConfigError(f"{where}: {exc}") from None
+    return config
 
 
 def convert(value: Any, hint: Any, where: str) -> Any:

@@ -12,6 +12,7 @@ from typing import Any, TypeVar
 import pluggy
 
 from biomill_core import hookspecs
+from biomill_core.checks import check_config
 from biomill_core.component import Component, ComponentSpec
 from biomill_core.errors import ConfigError, PluginError, UsageError
 from biomill_core.interfaces import KIND_NAMES, KINDS
@@ -129,6 +130,10 @@ class Registry:
                 f"{KIND_NAMES[kind]} {name!r} takes a {spec.config.__name__}, "
                 f"got {type(config).__name__}"
             )
+        try:
+            check_config(config)
+        except ValueError as exc:
+            raise ConfigError(f"{KIND_NAMES[kind]} {name!r}: {exc}") from None
         component = spec.factory(config)
         component.seal()
         return component

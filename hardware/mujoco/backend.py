@@ -26,10 +26,11 @@ import math
 import weakref
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Annotated, Any, Protocol
 
 import mujoco
 import numpy as np
+from annotated_types import Ge, Gt, Le
 
 from biomill_core.arrays import FloatArray, IntArray
 from biomill_core.component import ComponentSpec
@@ -96,13 +97,15 @@ class MujocoConfig:
     ``calibration_seed``: which lab calibration session the rig's stereo calibration is.
     """
 
-    control_dt_s: float = 0.01
-    max_speed_mm_s: float = 20.0
-    retract_speed_mm_s: float = 5.0
-    safe_clearance_mm: float = 5.0
-    park_offset_mm: tuple[float, float] = (0.0, -35.0)  # beside the 31 x 23 mm field of view
-    ik_spacing_mm: float = 0.05
-    settle_s: float = 0.05
+    # Ranges (biomill_core.checks): no value may switch a safe stop off or hang it.
+    control_dt_s: Annotated[float, Gt(0.0), Le(0.1)] = 0.01
+    max_speed_mm_s: Annotated[float, Gt(0.0), Le(50.0)] = 20.0
+    retract_speed_mm_s: Annotated[float, Gt(0.0), Le(50.0)] = 5.0
+    # at least the burr's diameter above the workspace's top face
+    safe_clearance_mm: Annotated[float, Ge(1.0), Le(50.0)] = 5.0
+    park_offset_mm: Annotated[tuple[float, float], Ge(-100.0), Le(100.0)] = (0.0, -35.0)
+    ik_spacing_mm: Annotated[float, Gt(0.0), Le(1.0)] = 0.05
+    settle_s: Annotated[float, Ge(0.0), Le(5.0)] = 0.05
     targets_dir: str = ""
     scan: str = ""
     calibration_seed: int = 0

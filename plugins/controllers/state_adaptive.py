@@ -39,9 +39,10 @@ is refused and the run ends in S_term with the fault recorded (the run loop then
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import Annotated, Any, NamedTuple
 
 import numpy as np
+from annotated_types import Ge, Gt, Le
 from numpy.typing import NDArray
 from scipy.ndimage import convolve1d
 
@@ -69,7 +70,8 @@ from biomill_plugins.probing import ContactSettings, approach, probe
 class StateAdaptiveConfig:
     """The controller's fixed parameters (calibrated once, then fixed for all experiments)."""
 
-    feed_mm_s: float = 0.5
+    # Ranges (biomill_core.checks); no value may switch a guard off.
+    feed_mm_s: Annotated[float, Gt(0.0), Le(5.0)] = 0.5
     w_g: float = 0.2
     w_d: float = 0.3
     w_b: float = 0.5
@@ -79,7 +81,9 @@ class StateAdaptiveConfig:
     # on the Gamma scale of the tasks' perceiver, reference_stiffness (relative_stiffness:
     # 0.6365); scripts/calibrate_perception.py, seeds 1000-1007, 2026-12-18 (docs/method.md)
     gamma_th: float = 0.6623
-    u_term: float = 0.06  # scripts/calibrate_controller.py, seeds 3000-3003 (docs/method.md)
+    u_term: Annotated[float, Gt(0.0), Le(1.0)] = (
+        0.06  # scripts/calibrate_controller.py, seeds 3000-3003 (docs/method.md)
+    )
     refine_step_mm: float = 0.01  # Delta d_r; scripts/calibrate_controller.py, seeds 3000-3003
     n_probes: int = 16  # N_p; scripts/calibrate_controller.py, seeds 3000-3003
     probe_inset_mm: float = 0.8  # shift inward from the path, clear of the groove
@@ -90,14 +94,15 @@ class StateAdaptiveConfig:
     reprobe_offset_mm: float = 0.03  # Delta d_c above a location's previous contact
     contact_threshold_n: float = 0.05
     contact_confirm_s: float = 0.02
-    probe_max_force_n: float = 1.0
+    probe_max_force_n: Annotated[float, Gt(0.0), Le(5.0)] = 1.0
     hanning_points: int = 9
-    max_over_prior_mm: float = 0.15
-    max_refinements: int = 30
+    # the depth cap below D_P; the thinnest skull the paper names is 0.27 mm
+    max_over_prior_mm: Annotated[float, Ge(0.0), Le(0.3)] = 0.15
+    max_refinements: Annotated[int, Ge(1), Le(1000)] = 30
     # guard against a jammed or off-plan burr: about twice the highest thrust of normal passes
     # in the simulated world (5.1 N on the demo egg, 2026-12-14); a real rig takes it from the
     # handpiece and burr ratings
-    max_milling_force_n: float = 10.0
+    max_milling_force_n: Annotated[float, Gt(0.0), Le(30.0)] = 10.0
     # Our extension (docs/method.md): refer depths to a touched surface (the survey below, or
     # without it the first perception's contacts), not to the reconstructed one.
     surface_correction: bool = True

@@ -23,6 +23,7 @@ from typing import Any
 from tqdm import tqdm
 
 from biomill_core import __version__
+from biomill_core.config import apply_overrides, resolve
 from biomill_core.errors import InputError, UsageError
 from biomill_core.registry import Registry
 from biomill_plugins.experiments import trials
@@ -79,7 +80,10 @@ def run_campaign(
 ) -> dict[str, Trial]:
     """Every job's trial by key, in ``jobs`` order; done ones read back under ``resume``.
     ``runner`` defaults to :func:`trials.run_trial`, the whole procedure."""
-    runner = runner or trials.run_trial
+    if runner is None:  # every trial's config is checked before the first one runs
+        for overrides in dict.fromkeys(j.overrides for j in jobs):
+            resolve(registry, apply_overrides({}, overrides))
+        runner = trials.run_trial
     keys = [j.key for j in jobs]
     if len(set(keys)) != len(keys):
         raise ValueError("campaign jobs need unique keys")

@@ -78,6 +78,7 @@ def plugins(as_json: bool) -> None:
 @click.option("--backend", help="Backend name (sets backend.name); default mujoco.")
 @click.option("--seed", type=int, help="Specimen seed.")
 @click.option("--record", type=click.Path(dir_okay=False), help="Write a Rerun .rrd here.")
+@click.option("--overwrite", is_flag=True, help="Replace an existing --record file.")
 @click.option("--config", "config_file", type=click.Path(dir_okay=False), help="TOML run config.")
 @click.option("--set", "sets", multiple=True, metavar="ROLE.PARAM=VALUE", help="Override a value.")
 @click.option("--json", "as_json", is_flag=True, help="Print the run's result as JSON.")
@@ -87,6 +88,7 @@ def run(
     backend: str | None,
     seed: int | None,
     record: str | None,
+    overwrite: bool,
     config_file: str | None,
     sets: tuple[str, ...],
     as_json: bool,
@@ -103,6 +105,8 @@ def run(
         overrides.append(f"seed={seed}")
     if record is not None:
         overrides += ["recorder.name=rerun", f"recorder.path={json.dumps(record)}"]
+        if overwrite:
+            overrides.append("recorder.overwrite=true")
     cfg = resolve(registry, apply_overrides(raw, [*overrides, *sets]))
     report = run_procedure(build(registry, cfg), cfg.seed)
     result = {
@@ -147,6 +151,7 @@ def demo(seed: int, record: str, as_json: bool) -> None:
         f"seed={seed}",
         "recorder.name=rerun",
         f"recorder.path={json.dumps(record)}",
+        "recorder.overwrite=true",  # the demo's recording is its own output, remade each time
     ]
     cfg = resolve(registry, apply_overrides({}, overrides))
     if not as_json:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import signal
 import sys
 import typing
 from collections.abc import Sequence
@@ -121,12 +122,18 @@ def run(
         "states": [s.value for s in report.states],
         "sim_seconds": report.sim_seconds,
         "wall_seconds": report.wall_seconds,
+        "interrupted": None
+        if report.interrupted is None
+        else signal.Signals(report.interrupted).name,
+        "safe_state": report.safe_state,
     }
     if as_json:
         _emit(result)
     else:
         for k, v in result.items():
             click.echo(f"{k:<22} {v}")
+    if report.interrupted is not None:
+        raise SystemExit(128 + report.interrupted)  # the shell's convention for a signal
     if report.fault:
         raise SystemExit(1)
 
@@ -179,7 +186,10 @@ def demo(seed: int, record: str, as_json: bool) -> None:
         click.echo(f"simulated {report.sim_seconds / 60.0:.1f} min in {report.wall_seconds:.0f} s")
         click.echo(f"recording: {result['recording']}  (view it with: rerun {record})")
     # The demo's job is to run and record one procedure; its outcome, good or bad, is the
-    # report above (``biomill run`` exits 1 on a fault, for scripts).
+    # report above (``biomill run`` exits 1 on a fault, for scripts). A signal still exits
+    # as a signal does.
+    if report.interrupted is not None:
+        raise SystemExit(128 + report.interrupted)
 
 
 @cli.command(

@@ -6,8 +6,13 @@ controller loop <-> rig, every stage reporting to the recorder.
 
 from __future__ import annotations
 
+import signal
+import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
+from types import FrameType
 from typing import Any
 
 from biomill_core.config import ROLES, RunConfig
@@ -34,6 +39,45 @@ from biomill_core.registry import Registry
 from biomill_core.values import CalibrationResult, MillingPlan, RegistrationResult
 
 RETURN_SPEED_MM_S = 5.0  # back from the park position to the start pose, clear of everything
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class Interrupted(BaseException):
+    """SIGINT or SIGTERM during a run. A BaseException, so that no plugin's ``except
+    Exception`` swallows it; the run loop turns it into the safe stop."""
+
+    def __init__(self, signum: int) -> None:
+        self.signum = signum
+        super().__init__(signal.Signals(signum).name)
+
+
+class _Signals:
+    """While a run is live the first stop signal raises ``Interrupted``; while the safe stop
+    runs, signals are only noted, so that a second Ctrl-C cannot cut the retract short."""
+
+    def __init__(self) -> None:
+        self.deferring = False
+        self.first: int | None = None
+
+    def handle(self, signum: int, frame: FrameType | None) -> None:
+        if self.first is None:
+            self.first = signum
+        if not self.deferring:
+            raise Interrupted(signum)
+
+
+@contextmanager
+def _stop_signals() -> Iterator[_Signals]:
+    state = _Signals()
+    if threading.current_thread() is not threading.main_thread():
+        yield state  # signals reach the main thread only; nothing to install
+        return
+    old = {s: signal.signal(s, state.handle) for s in STOP_SIGNALS}
+    try:
+        yield state
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
 
 
 @dataclass(frozen=True)
@@ -82,6 +126,10 @@ class RunReport:
     sim_seconds: float
     wall_seconds: float
     evaluation: dict[str, Any] | None = None
+    interrupted: int | None = None
+    """The signal (SIGINT, SIGTERM) that ended the run, if one did."""
+    safe_state: dict[str, Any] | None = None
+    """How the safe stop left the rig: spindle running, tool tip ({R}, mm), problems."""
 
     @property
     def terminated(self) -> bool:
@@ -102,7 +150,13 @@ class RunReport:
 
 
 def run_procedure(c: Components, seed: int, max_steps: int = 100_000) -> RunReport:
-    """Run one procedure; on any fault stop the spindle, retract, and record why."""
+    """Run one procedure; on any fault, Ctrl-C or SIGTERM stop the spindle, retract, and
+    record why (signals are deferred while the safe stop runs)."""
+    with _stop_signals() as signals:
+        return _run(c, seed, max_steps, signals)
+
+
+def _run(c: Components, seed: int, max_steps: int, signals: _Signals) -> RunReport:
     rec = c.recorder
     wall0 = time.perf_counter()
     rig: Rig | None = None
@@ -169,13 +223,16 @@ def run_procedure(c: Components, seed: int, max_steps: int = 100_000) -> RunRepo
             raise BiomillError(f"controller did not terminate within {max_steps} steps")
         if ctx.state is MillingState.ABORTED:
             fault = f"control: {ctx.fault or 'controller aborted'}"
-    except Exception as exc:  # any fault ends in the safe stop below, never mid-air
-        fault = f"{stage}: {exc}"
+    except (Exception, Interrupted) as exc:  # every end goes through the safe stop below
+        fault = (
+            f"aborted: {exc} during {stage}" if isinstance(exc, Interrupted) else f"{stage}: {exc}"
+        )
         if ctx is not None and not ctx.state.terminal:
             ctx.fault = fault
             ctx.enter(MillingState.ABORTED)
     finally:
-        sim_s, evaluation = _safe_stop(rig, rec, fault, c.backend, plan)
+        signals.deferring = True
+        sim_s, evaluation, safe_state = _safe_stop(rig, rec, fault, c.backend, plan)
     states = tuple(ctx.states) if ctx is not None else ()
     return RunReport(
         states=states,
@@ -187,12 +244,14 @@ def run_procedure(c: Components, seed: int, max_steps: int = 100_000) -> RunRepo
         sim_seconds=sim_s,
         wall_seconds=time.perf_counter() - wall0,
         evaluation=evaluation,
+        interrupted=signals.first,
+        safe_state=safe_state,
     )
 
 
 def _safe_stop(
     rig: Rig | None, rec: Recorder, fault: str | None, backend: Backend, plan: MillingPlan | None
-) -> tuple[float, dict[str, Any] | None]:
+) -> tuple[float, dict[str, Any] | None, dict[str, Any] | None]:
     """Spindle off, tool retracted, outcome evaluated (simulations), recording flushed: each
     step tried even if one fails."""
     sim_s = 0.0
@@ -216,6 +275,17 @@ def _safe_stop(
                 evaluation = backend.evaluate(rig, plan)
             except Exception as exc:
                 problems.append(f"evaluation failed: {exc}")
+        safe_state: dict[str, Any] | None = {"problems": problems}
+        try:
+            safe_state = {
+                "spindle_running": rig.spindle.running,
+                "tip_r_mm": [float(v) for v in rig.arm.tip().xyz[0]],
+                "problems": problems,
+            }
+        except Exception as exc:
+            problems.append(f"reading the rig's state failed: {exc}")
+    else:
+        safe_state = None
     try:
         if fault is not None:
             rec.text("run/fault", fault)
@@ -223,11 +293,18 @@ def _safe_stop(
             rec.text("run/safe_stop", p)
         if evaluation is not None:
             rec.text("run/evaluation", str(evaluation))
-        rec.text("run/end", "aborted" if fault else "completed")
+        end = (
+            "completed"
+            if fault is None
+            else fault
+            if fault.startswith("aborted")
+            else f"fault: {fault}"
+        )
+        rec.text("run/end", end)
     finally:
         try:
             rec.close()
         finally:
             if rig is not None:
                 rig.close()
-    return sim_s, evaluation
+    return sim_s, evaluation, safe_state

@@ -91,6 +91,8 @@ class Trial:
 def run_trial(registry: Registry, overrides: Sequence[str], seed: int) -> Trial:
     cfg = resolve(registry, apply_overrides({}, [*overrides, f"seed={seed}"]))
     report = run_procedure(build(registry, cfg), cfg.seed)
+    if report.interrupted is not None:
+        raise KeyboardInterrupt  # the run stopped safely; the campaign stops, unrecorded
     return Trial(
         seed=seed,
         outcome=report.outcome,

@@ -63,7 +63,7 @@ def test_fault_mid_control_ends_safe_and_recorded() -> None:
     assert tail[-3:] == ["spindle off", "retract", "close"]
     texts = [e for kind, e in ListRecorder.log if kind == "text"]
     assert "run/fault: control: F/T stream gap" in texts
-    assert texts[-1] == "run/end: aborted"
+    assert texts[-1] == "run/end: fault: control: F/T stream gap"
     assert ListRecorder.log[-1] == ("close", "")
 
 

@@ -16,6 +16,7 @@ import numpy as np
 
 from biomill_core import __version__
 from biomill_core.config import (
+    RunConfig,
     _parse_value,
     apply_overrides,
     parse_params,
@@ -96,7 +97,7 @@ def run(
 ) -> None:
     """Run one autonomous procedure of TASK."""
     registry = _registry()
-    raw: dict[str, Any] = read_toml(Path(config_file)) if config_file else {}
+    raw: dict[str, Any] = read_config(Path(config_file)) if config_file else {}
     overrides = [f"task.name={task}"]
     if shape is not None:
         overrides.append(f"task.shape={shape}")
@@ -111,6 +112,7 @@ def run(
     cfg = resolve(registry, apply_overrides(raw, [*overrides, *sets]))
     report = run_procedure(build(registry, cfg), cfg.seed)
     result = {
+        "config": resolved_config(cfg),
         "task": cfg.task.name,
         "shape": getattr(cfg.task.config, "shape", None),
         "seed": cfg.seed,
@@ -224,6 +226,31 @@ def experiment(ctx: click.Context, name: str | None, as_json: bool, show_help: b
     click.echo(
         json.dumps(result, indent=2, default=_json_default) if as_json else exp.report(result)
     )
+
+
+def read_config(path: Path) -> dict[str, Any]:
+    """A TOML run config, or the ``config`` of a ``biomill run --json`` result (.json)."""
+    if path.suffix != ".json":
+        return read_toml(path)
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"config file {str(path)!r} does not exist") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"config file {str(path)!r} is not valid JSON: {exc}") from None
+    if isinstance(data, dict) and isinstance(data.get("config"), dict):
+        data = data["config"]  # a whole run result
+    if not isinstance(data, dict):
+        raise ConfigError(f"config file {str(path)!r}: expected a table of roles")
+    return data
+
+
+def resolved_config(cfg: RunConfig) -> dict[str, Any]:
+    """Every role's component and all its parameters, as ``--config`` reads them back."""
+    out: dict[str, Any] = {"seed": cfg.seed}
+    for role, choice in {"task": cfg.task, **cfg.components}.items():
+        out[role] = {"name": choice.name, **dataclasses.asdict(choice.config)}
+    return out
 
 
 def parse_cli_options(config_type: type[Any], args: Sequence[str], where: str) -> Any:

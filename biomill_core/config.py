@@ -197,6 +197,8 @@ def convert(value: Any, hint: Any, where: str) -> Any:
             )
         return value
     if origin in (Union, types.UnionType):
+        if value is None and type(None) in args:  # JSON's null (TOML has none)
+            return None
         for arg in args:
             if arg is type(None):
                 continue

@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -101,3 +102,31 @@ def test_bad_config_names_the_valid_choices(registry: Registry, raw: dict, messa
 def test_malformed_set_is_a_config_error() -> None:
     with pytest.raises(ConfigError, match="expected KEY=VALUE"):
         apply_overrides({}, ["controller.steps"])
+
+
+def test_a_runs_resolved_config_reads_back_to_the_same_run(tmp_path: Path) -> None:
+    import json
+
+    from biomill_core.cli import read_config, resolved_config
+
+    registry = Registry.load()
+    first = resolve(
+        registry,
+        apply_overrides(
+            {},
+            [
+                "task.name=mouse_cranial_window",
+                "task.shape=obround",
+                "seed=7",
+                "controller.feed_mm_s=0.4",
+            ],
+        ),
+    )
+    path = tmp_path / "result.json"
+    path.write_text(json.dumps({"outcome": "x", "config": resolved_config(first)}))
+    again = resolve(registry, read_config(path))
+    assert again == first
+    assert (
+        again.components["controller"].config.gamma_th
+        == first.components["controller"].config.gamma_th
+    )  # the task's calibrated value travels too

@@ -130,3 +130,13 @@ def test_a_runs_resolved_config_reads_back_to_the_same_run(tmp_path: Path) -> No
         again.components["controller"].config.gamma_th
         == first.components["controller"].config.gamma_th
     )  # the task's calibrated value travels too
+
+
+@pytest.mark.parametrize(
+    "path", sorted((Path(__file__).parents[1] / "configs").rglob("*.toml")), ids=str
+)
+def test_every_shipped_config_resolves(path: Path) -> None:
+    from biomill_core.config import read_toml
+
+    cfg = resolve(Registry.load(), read_toml(path))
+    assert cfg.task.name == path.stem  # configs/<set>/<task>.toml

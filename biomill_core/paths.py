@@ -7,9 +7,38 @@ the cache and never committed: the maga2017 data is GPL-3.0.
 from __future__ import annotations
 
 import os
+import pickle
+import zipfile
 from pathlib import Path
+from typing import Any
 
 from biomill_core.errors import InputError
+
+CORRUPT_FILE_ERRORS: tuple[type[BaseException], ...] = (
+    OSError,
+    ValueError,
+    KeyError,
+    EOFError,
+    zipfile.BadZipFile,
+    pickle.UnpicklingError,
+)
+"""What reading a truncated or foreign .npz or torch file raises (a cache entry is rebuilt)."""
+
+
+def load_weights_file(path: Path, what: str, rebuild: str) -> Any:
+    """``torch.load(weights_only=True)``, or one line naming the file and how to rebuild it
+    (never torch's advice to load unsafely)."""
+    import torch
+
+    errors: tuple[type[BaseException], ...] = (*CORRUPT_FILE_ERRORS, RuntimeError)
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except errors as exc:
+        # torch's own message advises weights_only=False, which would run the file's code
+        raise InputError(
+            f"{what}: {str(path)!r} is not a readable weights file ({type(exc).__name__}); "
+            f"rebuild it with {rebuild}"
+        ) from None
 
 
 def cache_dir(*parts: str) -> Path:

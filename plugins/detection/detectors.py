@@ -29,7 +29,7 @@ from biomill_core.component import ComponentSpec
 from biomill_core.errors import ConfigError, InputError
 from biomill_core.hookspecs import hookimpl
 from biomill_core.interfaces import ToolTipDetector
-from biomill_core.paths import cache_dir
+from biomill_core.paths import cache_dir, load_weights_file
 from biomill_core.values import Image, ToolTipDetection
 
 if TYPE_CHECKING:
@@ -77,14 +77,17 @@ class LearnedTip(ToolTipDetector):
     """Two-stage heatmap U-Net (coarse frame, fine crop)."""
 
     def __init__(self, config: LearnedConfig) -> None:
-        import torch
 
         from biomill_plugins.detection.tipnet import TinyUNet
 
         self.config = config
         # The weights are part of the configuration: loaded once, here (components are
         # sealed after construction).
-        state = torch.load(weights_path(config.weights), map_location="cpu", weights_only=True)
+        state = load_weights_file(
+            weights_path(config.weights),
+            "learned_tip",
+            "`.venv/bin/python scripts/train_tip_detector.py`",
+        )
         nets = []
         for key in ("coarse", "fine"):
             net = TinyUNet()

@@ -72,7 +72,7 @@ from biomill_core.frames import Pri
 from biomill_core.geometry import Directions, Points
 from biomill_core.hookspecs import hookimpl
 from biomill_core.interfaces import PriorSource
-from biomill_core.paths import cache_dir, maga2017_dir
+from biomill_core.paths import CORRUPT_FILE_ERRORS, cache_dir, maga2017_dir
 from biomill_core.values import Anatomy, LabelScheme, Landmarks, TriangleMesh
 from biomill_plugins.datasets.maga2017 import (
     BREGMA,
@@ -414,9 +414,10 @@ def build(atlas_dir: Path | None = None, force: bool = False) -> tuple[Anatomy, 
         anatomy = _build_anatomy(root)
         _save(anatomy, path)
     else:
+        broken: tuple[type[BaseException], ...] = (*CORRUPT_FILE_ERRORS, InputError)
         try:
             anatomy = _load(path)
-        except (OSError, ValueError, KeyError, InputError):  # a stale or broken cache: rebuild
+        except broken:  # a stale or broken cache: rebuild
             anatomy, built = _build_anatomy(root), True
             _save(anatomy, path)
     summary = build_summary(anatomy)

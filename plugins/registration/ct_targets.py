@@ -30,7 +30,7 @@ from biomill_core.arrays import FloatArray, IntArray
 from biomill_core.errors import InputError
 from biomill_core.frames import Pri, Specimen
 from biomill_core.geometry import Points
-from biomill_core.paths import cache_dir
+from biomill_core.paths import CORRUPT_FILE_ERRORS, cache_dir
 from biomill_core.values import Landmarks
 from biomill_plugins.datasets.maga2017 import (
     BONE_THRESHOLD,
@@ -106,7 +106,7 @@ def labelled_scan(record: TargetRecord, upsample: int = 2) -> LabelledScan:
         try:
             with np.load(path, allow_pickle=False) as z:
                 return LabelledScan(record.name, z["points"], z["normals"], z["labels"], landmarks)
-        except (OSError, ValueError, KeyError):  # a broken cache: rebuild it
+        except CORRUPT_FILE_ERRORS:  # a broken cache: rebuild it
             pass
     scan = _build(record, upsample)
     fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz")

@@ -39,7 +39,7 @@ from biomill_core.component import ComponentSpec
 from biomill_core.errors import InputError
 from biomill_core.hookspecs import hookimpl
 from biomill_core.interfaces import Segmenter
-from biomill_core.paths import cache_dir
+from biomill_core.paths import cache_dir, load_weights_file
 from biomill_core.values import Image, LabelMask, LabelScheme
 
 WEIGHTS_VERSION = 1
@@ -150,7 +150,7 @@ def load_weights(path: Path) -> tuple[SmallUNet, dict[str, Any]]:
             "`.venv/bin/python scripts/train_segmenter.py` (renders the shared scans and "
             "trains for about 15 min on 2 CPU cores)"
         )
-    blob = torch.load(path, map_location="cpu", weights_only=True)
+    blob = load_weights_file(path, "learned_unet", "`.venv/bin/python scripts/train_segmenter.py`")
     meta: dict[str, Any] = json.loads(blob["meta"])
     model = SmallUNet(len(meta["scheme"]), tuple(meta["widths"]))
     model.load_state_dict(blob["state"])

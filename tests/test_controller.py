@@ -609,3 +609,25 @@ def test_thrust_guided_clearing_stops_where_each_point_shows_through() -> None:
     np.testing.assert_allclose(ctx.depth_mm[:8], 0.2)
     np.testing.assert_allclose(ctx.depth_mm[8:], 0.23, atol=1e-12)
     assert not rig.spindle.running
+
+
+def test_the_through_clearing_pass_goes_deeper_only_where_a_drop_showed_through() -> None:
+    plan = _plan()
+    rig = ShellRig(plan.surface_path.points.xyz, np.full(N, 0.34))
+    cfg = StateAdaptiveConfig(
+        n_probes=4,
+        through_thrust_ratio=0.9,
+        refine_step_mm=0.01,
+        clearing_pass_mm=0.01,
+        through_clearing_mm=0.015,
+    )
+    ctl = StateAdaptive(cfg)
+    ctx = ctl.start(plan)
+    ctx.depth_mm = np.full(N, 0.2)
+    ctx.through_points = np.arange(N) < 8
+    ctx.thrust_n = np.full(N, 2.0)
+    seen = _record_follows(rig)
+    ctl._clear(ctx, rig)
+    assert len(seen) == 2  # one guided pass where not through, then the through points'
+    np.testing.assert_allclose(ctx.depth_mm[:8], 0.215, atol=1e-12)
+    np.testing.assert_allclose(ctx.depth_mm[8:], 0.21, atol=1e-12)

@@ -150,6 +150,9 @@ class StateAdaptiveConfig:
     # Gamma_i sees a whole segment's support; its floor can vary by 20-50 um along the segment
     # (docs/method.md, ninth round), more than a dura allows.
     through_thrust_ratio: float = 0.0
+    # With it: after the thrust-guided clearing, one pass this much deeper at the points a
+    # drop showed through (the drop comes with the ball partly through: 5-21 um bridges, docs)
+    through_clearing_mm: Annotated[float, Ge(0.0), Le(0.05)] = 0.0
 
     def __post_init__(self) -> None:
         if self.n_probes < 2:
@@ -706,6 +709,14 @@ class StateAdaptive(MillingController):
                 self._keep_lag(ctx, done.yield_mm)
                 self._thrust_drop(ctx, done.thrust_n, target - ctx.depth_mm)
                 ctx.depth_mm = target
+            through = ctx.through_points
+            if c.through_clearing_mm > 0 and through is not None and through.any():
+                deepest = np.minimum(limit, limit + offset)
+                step = np.minimum(ctx.depth_mm + c.through_clearing_mm, deepest)
+                final = np.where(through, np.maximum(step, ctx.depth_mm), ctx.depth_mm)
+                pts, idx = self._loop(ctx, final + self._pass_lag(ctx))
+                self._keep_lag(ctx, self._mill(ctx, rig, pts, idx).yield_mm)
+                ctx.depth_mm = np.maximum(ctx.depth_mm, final)
         else:
             for _ in range(c.clearing_passes):
                 pts, idx = self._loop(ctx, cap + self._pass_lag(ctx))

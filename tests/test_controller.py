@@ -500,8 +500,12 @@ def test_each_layer_is_commanded_deeper_by_the_last_ones_measured_yield() -> Non
 def test_termination_clears_the_whole_path_once_within_the_depth_limit() -> None:
     plan = _plan()  # D_P 0.30 everywhere
     rig = ShellRig(plan.surface_path.points.xyz, np.full(N, 0.34))
-    cfg = StateAdaptiveConfig(
-        n_probes=4, clearing_pass_mm=0.01, clearing_passes=2, max_over_prior_mm=0.15
+    cfg = StateAdaptiveConfig(  # the whole-path clearing (no thrust clamp)
+        n_probes=4,
+        clearing_pass_mm=0.01,
+        clearing_passes=2,
+        max_over_prior_mm=0.15,
+        through_thrust_ratio=0.0,
     )
     ctl = StateAdaptive(cfg)
     ctx = ctl.start(plan)
@@ -527,7 +531,12 @@ def test_each_clearing_pass_goes_deeper_only_where_the_last_one_met_shell() -> N
     yield_mm = np.where(np.arange(N) < N // 2, 0.0, 0.006)  # shell left on one half only
     rig = YieldingRig(plan.surface_path.points.xyz, np.full(N, 0.34), yield_mm)
     cfg = StateAdaptiveConfig(
-        n_probes=4, lag_gain=2.0, lag_smoothing_points=1, clearing_pass_mm=0.01, clearing_passes=2
+        n_probes=4,
+        lag_gain=2.0,
+        lag_smoothing_points=1,
+        clearing_pass_mm=0.01,
+        clearing_passes=2,
+        through_thrust_ratio=0.0,
     )
     ctl = StateAdaptive(cfg)
     ctx = ctl.start(plan)
@@ -583,7 +592,7 @@ def test_a_thrust_drop_marks_a_point_through_and_refinement_clamps_it() -> None:
     assert ctx.refinement_target_mm is not None
     assert ctx.refinement_target_mm[5] == ctx.refinement_target_mm[9] == 0.2
     assert ctx.refinement_target_mm[30] == pytest.approx(0.21)
-    off = StateAdaptive(StateAdaptiveConfig(n_probes=4))
+    off = StateAdaptive(StateAdaptiveConfig(n_probes=4, through_thrust_ratio=0.0))
     ctx_off = off.start(_plan())
     off._thrust_drop(ctx_off, thrust[0], step)
     off._thrust_drop(ctx_off, thrust[1], step)
@@ -596,7 +605,11 @@ def test_thrust_guided_clearing_stops_where_each_point_shows_through() -> None:
     plan = _plan()
     rig = ShellRig(plan.surface_path.points.xyz, np.full(N, 0.34))
     cfg = StateAdaptiveConfig(
-        n_probes=4, through_thrust_ratio=0.9, refine_step_mm=0.01, clearing_pass_mm=0.03
+        n_probes=4,
+        through_thrust_ratio=0.9,
+        refine_step_mm=0.01,
+        clearing_pass_mm=0.03,
+        through_clearing_mm=0.0,
     )
     ctl = StateAdaptive(cfg)
     ctx = ctl.start(plan)

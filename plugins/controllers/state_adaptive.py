@@ -42,7 +42,7 @@ from dataclasses import dataclass
 from typing import Annotated, Any, NamedTuple
 
 import numpy as np
-from annotated_types import Ge, Gt, Le
+from annotated_types import Ge, Gt, Le, Lt
 from numpy.typing import NDArray
 from scipy.ndimage import convolve1d
 
@@ -145,14 +145,17 @@ class StateAdaptiveConfig:
     # spots' bridges. scripts/calibrate_controller.py, seeds 3000-3003 (docs/method.md)
     hold_penetrated_lag: bool = True
     # Our extension: a path point whose axial thrust in a refinement pass falls below this
-    # share of its thrust in the pass before (both a full Delta d_r deeper) is judged through
-    # and clamped like a penetrated segment (0: off, the paper's per-segment clamp). A probe's
+    # share of its highest thrust in the passes before is judged through and clamped like a
+    # penetrated segment (0: off, the paper's per-segment clamp). A probe's
     # Gamma_i sees a whole segment's support; its floor can vary by 20-50 um along the segment
     # (docs/method.md, ninth round), more than a dura allows.
-    through_thrust_ratio: float = 0.0
+    # 0.91: the midpoint of the intact 1st percentile (0.983) and the newly-through median
+    # (0.833) of the thrust ratio on calibration eggs 3000-3003 and mice 4000-4003 (docs).
+    through_thrust_ratio: Annotated[float, Ge(0.0), Lt(1.0)] = 0.91
     # With it: after the thrust-guided clearing, one pass this much deeper at the points a
-    # drop showed through (the drop comes with the ball partly through: 5-21 um bridges, docs)
-    through_clearing_mm: Annotated[float, Ge(0.0), Le(0.05)] = 0.0
+    # drop showed through (the drop comes with the ball partly through: 5-21 um bridges).
+    # scripts' rule on eggs 3000-3003 (docs/method.md, ninth round): 0.01 gave 4 of 4
+    through_clearing_mm: Annotated[float, Ge(0.0), Le(0.05)] = 0.01
 
     def __post_init__(self) -> None:
         if self.n_probes < 2:
@@ -191,11 +194,6 @@ class StateAdaptiveConfig:
             raise ValueError("max_lag_mm and lag_gain must be >= 0")
         if self.clearing_pass_mm < 0 or self.clearing_passes < 0:
             raise ValueError("clearing_pass_mm and clearing_passes must be >= 0")
-        if not 0.0 <= self.through_thrust_ratio < 1.0:
-            raise ValueError(
-                "through_thrust_ratio must lie in [0, 1) (0 = off), "
-                f"got {self.through_thrust_ratio}"
-            )
         if self.spark_out_passes < 0:
             raise ValueError(f"spark_out_passes must be >= 0, got {self.spark_out_passes}")
         if self.surface_slope_weight < 0 or self.max_surface_offset_mm <= 0:

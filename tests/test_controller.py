@@ -599,17 +599,19 @@ def test_a_thrust_drop_marks_a_point_through_and_refinement_clamps_it() -> None:
     assert ctx_off.through_points is None  # switched off: the paper's per-segment clamp
 
 
-def test_thrust_guided_clearing_stops_where_each_point_shows_through() -> None:
-    # The clearing passes go Delta d_r deeper where no drop has shown yet, up to
-    # clearing_pass_mm; a point through before S_term is left alone.
+def _clear_with_first_points_through(
+    clearing_pass_mm: float, through_clearing_mm: float
+) -> tuple[ControlContext, list[np.ndarray], ShellRig]:
+    """S_term's clearing from 0.2 mm everywhere, the first 8 points already through by
+    their thrust (this rig's thrust never drops)."""
     plan = _plan()
     rig = ShellRig(plan.surface_path.points.xyz, np.full(N, 0.34))
     cfg = StateAdaptiveConfig(
         n_probes=4,
         through_thrust_ratio=0.9,
         refine_step_mm=0.01,
-        clearing_pass_mm=0.03,
-        through_clearing_mm=0.0,
+        clearing_pass_mm=clearing_pass_mm,
+        through_clearing_mm=through_clearing_mm,
     )
     ctl = StateAdaptive(cfg)
     ctx = ctl.start(plan)
@@ -618,29 +620,21 @@ def test_thrust_guided_clearing_stops_where_each_point_shows_through() -> None:
     ctx.thrust_n = np.full(N, 2.0)
     seen = _record_follows(rig)
     ctl._clear(ctx, rig)
-    assert len(seen) == 3  # this rig's thrust never drops: the cap, in three passes
+    return ctx, seen, rig
+
+
+def test_thrust_guided_clearing_stops_where_each_point_shows_through() -> None:
+    # The clearing passes go Delta d_r deeper where no drop has shown yet, up to
+    # clearing_pass_mm; a point through before S_term is left alone.
+    ctx, seen, rig = _clear_with_first_points_through(0.03, 0.0)
+    assert len(seen) == 3  # the cap, in three passes
     np.testing.assert_allclose(ctx.depth_mm[:8], 0.2)
     np.testing.assert_allclose(ctx.depth_mm[8:], 0.23, atol=1e-12)
     assert not rig.spindle.running
 
 
 def test_the_through_clearing_pass_goes_deeper_only_where_a_drop_showed_through() -> None:
-    plan = _plan()
-    rig = ShellRig(plan.surface_path.points.xyz, np.full(N, 0.34))
-    cfg = StateAdaptiveConfig(
-        n_probes=4,
-        through_thrust_ratio=0.9,
-        refine_step_mm=0.01,
-        clearing_pass_mm=0.01,
-        through_clearing_mm=0.015,
-    )
-    ctl = StateAdaptive(cfg)
-    ctx = ctl.start(plan)
-    ctx.depth_mm = np.full(N, 0.2)
-    ctx.through_points = np.arange(N) < 8
-    ctx.thrust_n = np.full(N, 2.0)
-    seen = _record_follows(rig)
-    ctl._clear(ctx, rig)
+    ctx, seen, _ = _clear_with_first_points_through(0.01, 0.015)
     assert len(seen) == 2  # one guided pass where not through, then the through points'
     np.testing.assert_allclose(ctx.depth_mm[:8], 0.215, atol=1e-12)
     np.testing.assert_allclose(ctx.depth_mm[8:], 0.21, atol=1e-12)

@@ -11,7 +11,9 @@ S_perc  spindle off; probe the intact locations; Gamma_i, Gamma_trans, sigma_b; 
 S_refi  d_refi^(l+1) = d_refi^(l) + Delta d_r where Gamma_i < Gamma_th (eq. refinement_update),
         Hanning-smoothed, penetrated regions clamped to their executed depth; mill one pass
         towards it; g4: ||d_k - d_refi^(l)||_inf >= Delta d_r  ->  S_perc
-S_term  (entry, our extension) one clearing pass ``clearing_pass_mm`` deeper; spindle off
+S_term  (entry, our extension) clearing up to ``clearing_pass_mm`` deeper (with the thrust
+        clamp: in Delta d_r steps where no thrust drop was seen, then
+        ``through_clearing_mm`` at the points it showed through); spindle off
 
 Uncertainty (normalised to [0, 1]; U_k = w_g sigma_g + w_d sigma_d + w_b sigma_b, eq. Uk):
 - sigma_g = min(1, e_g / e_g_ref), e_g the plan's residual registration+calibration error;
@@ -29,7 +31,9 @@ inset contacts, both through ``surface_offsets``; probe points sit on the path's
 ``lag_compensation`` commands each pass (open-loop layers after the first, and refinements)
 deeper by the deflection the last pass showed at each point, from the encoders' yield
 (held at its last intact value where penetrated, ``hold_penetrated_lag``); and
-``clearing_pass_mm``, S_term's entry action, mills the whole path once that much deeper.
+``clearing_pass_mm``, S_term's entry action (above); and ``through_thrust_ratio``, which
+clamps a single path point once its milling thrust falls below that share of its highest
+earlier refinement thrust (a per-point breakthrough signal; docs/method.md, ninth round).
 
 Safety: depth never exceeds D_P + ``max_over_prior_mm`` anywhere (below the measured and the
 planned surface alike); the refinement that would

@@ -1,14 +1,17 @@
 """docs/adding-a-task.md, followed literally: its files, its install, its commands.
 
 The package's files are the page's code blocks marked ``file=NAME``, so page and test cannot
-drift. The package is installed into this environment and uninstalled afterwards, so the test
-holds a lock against other pip runs and is marked slow (about 10-20 s).
+drift. The page's install goes into a private target directory that only this test's
+subprocesses see (``PYTHONPATH``), not into the shared environment: other tests, running
+beside it, load the registry from that environment and would meet an entry point whose
+module their interpreter cannot import. pip cannot put an editable install in a target, so
+the page's ``-e`` is dropped here. Slow (about 10-20 s).
 """
 
 from __future__ import annotations
 
-import fcntl
 import json
+import os
 import re
 import subprocess
 import sys
@@ -32,8 +35,14 @@ def doc_commands() -> list[str]:
     return COMMAND.findall(DOC.read_text(encoding="utf-8"))
 
 
+TARGET: dict[str, str] = {}  # the private install directory, set by ``installed``
+
+
 def run(args: list[str]) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(args, capture_output=True, text=True, timeout=300, cwd=ROOT)
+    env = {**os.environ}
+    if "dir" in TARGET:
+        env["PYTHONPATH"] = os.pathsep.join([TARGET["dir"], env.get("PYTHONPATH", "")])
+    return subprocess.run(args, capture_output=True, text=True, timeout=300, cwd=ROOT, env=env)
 
 
 @pytest.fixture
@@ -43,15 +52,15 @@ def installed(tmp_path: Path) -> Iterator[Path]:
     for name, text in doc_files().items():
         (pkg / name).write_text(text, encoding="utf-8")
     install = doc_commands()[0].split()
-    assert install[:2] == ["pip", "install"] and install[-1] == "./my-lab-task"
-    with open("/tmp/pip.lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)  # one pip at a time in this environment
-        try:
-            done = run([sys.executable, "-m", *install[:-1], str(pkg)])
-            assert done.returncode == 0, done.stderr
-            yield pkg
-        finally:
-            run([sys.executable, "-m", "pip", "uninstall", "-y", "my-lab-task"])
+    assert install[:2] == ["pip", "install"] and install[-2:] == ["-e", "./my-lab-task"]
+    target = tmp_path / "site"
+    done = run([sys.executable, "-m", *install[:-2], "--target", str(target), str(pkg)])
+    assert done.returncode == 0, done.stderr
+    TARGET["dir"] = str(target)
+    try:
+        yield pkg
+    finally:
+        TARGET.clear()
 
 
 def test_the_page_has_the_files_and_commands_it_describes() -> None:
@@ -67,7 +76,6 @@ def test_the_page_has_the_files_and_commands_it_describes() -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.xdist_group("venv")  # installs into the shared environment: never in parallel
 def test_walk_through(installed: Path) -> None:
     listed = run([str(BIOMILL), "plugins", "--json"])
     assert listed.returncode == 0, listed.stderr

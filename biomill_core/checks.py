@@ -14,12 +14,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import operator
 import typing
 from typing import Any
 
 import annotated_types as at
 
 _SYMBOL = {at.Gt: ">", at.Ge: ">=", at.Lt: "<", at.Le: "<="}
+_OPS = {">": operator.gt, ">=": operator.ge, "<": operator.lt, "<=": operator.le}
 
 
 def check_config(config: object) -> None:
@@ -63,7 +65,7 @@ def _check_value(name: str, value: Any, hint: Any, bounds: tuple[Any, ...]) -> N
 
 
 def _holds(v: float, sym: str, limit: Any) -> bool:
-    return bool({">": v > limit, ">=": v >= limit, "<": v < limit, "<=": v <= limit}[sym])
+    return bool(_OPS[sym](v, limit))
 
 
 def _interval(b: at.Interval) -> str:

@@ -15,6 +15,7 @@ import click
 import numpy as np
 
 from biomill_core import __version__
+from biomill_core import runs as run_catalogue
 from biomill_core.config import (
     RunConfig,
     _parse_value,
@@ -26,7 +27,8 @@ from biomill_core.config import (
 from biomill_core.errors import BiomillError, ConfigError, UsageError
 from biomill_core.interfaces import Experiment, PriorSource, Task
 from biomill_core.registry import Registry
-from biomill_core.runloop import build, run_procedure
+from biomill_core.runloop import Components, build, run_procedure
+from biomill_core.runs import new_run_path, runs_dir
 
 
 def _registry() -> Registry:
@@ -110,7 +112,7 @@ def run(
         if overwrite:
             overrides.append("recorder.overwrite=true")
     cfg = resolve(registry, apply_overrides(raw, [*overrides, *sets]))
-    report = run_procedure(build(registry, cfg), cfg.seed)
+    report = run_procedure(_described(registry, cfg), cfg.seed)
     result = {
         "config": resolved_config(cfg),
         "task": cfg.task.name,
@@ -144,15 +146,16 @@ def run(
 @click.option("--seed", type=int, default=0, show_default=True, help="Specimen seed.")
 @click.option(
     "--record",
-    default="biomill-demo.rrd",
-    show_default=True,
     type=click.Path(dir_okay=False),
-    help="Where the Rerun recording goes.",
+    help="Where the Rerun recording goes (default: a new file in the runs directory, "
+    "$BIOMILL_RUNS).",
 )
 @click.option("--json", "as_json", is_flag=True, help="Print the run's result as JSON.")
-def demo(seed: int, record: str, as_json: bool) -> None:
+def demo(seed: int, record: str | None, as_json: bool) -> None:
     """The main job: one eggshell window (r = 3 mm), autonomously, recorded to Rerun."""
     registry = _registry()
+    if record is None:
+        record = str(new_run_path("eggshell", seed))
     overrides = [
         "task.name=eggshell",
         "task.shape=circle",
@@ -167,7 +170,7 @@ def demo(seed: int, record: str, as_json: bool) -> None:
         click.echo(f"biomill demo: eggshell window r = 3 mm on simulated egg {seed}")
         for role, choice in cfg.components.items():
             click.echo(f"  {role:<14} {choice.name}")
-    report = run_procedure(build(registry, cfg), cfg.seed)
+    report = run_procedure(_described(registry, cfg), cfg.seed)
     states = [s.value for s in report.states]
     result = {
         "outcome": report.outcome,
@@ -186,7 +189,7 @@ def demo(seed: int, record: str, as_json: bool) -> None:
         click.echo(f"states: {' -> '.join(states)}")
         click.echo(f"refinement iterations: {report.refinement_iterations}")
         click.echo(f"simulated {report.sim_seconds / 60.0:.1f} min in {report.wall_seconds:.0f} s")
-        click.echo(f"recording: {result['recording']}  (view it with: rerun {record})")
+        click.echo(f"recording: {result['recording']}  (view it with: biomill view {record})")
     # The demo's job is to run and record one procedure; its outcome, good or bad, is the
     # report above (``biomill run`` exits 1 on a fault, for scripts). A signal still exits
     # as a signal does.
@@ -226,6 +229,76 @@ def experiment(ctx: click.Context, name: str | None, as_json: bool, show_help: b
     click.echo(
         json.dumps(result, indent=2, default=_json_default) if as_json else exp.report(result)
     )
+
+
+def _described(registry: Registry, cfg: RunConfig) -> Components:
+    """The run's components, its recorder told what the run is (a catalogue reads it)."""
+    components = build(registry, cfg)
+    components.recorder.properties(
+        {
+            "task": cfg.task.name,
+            "shape": str(getattr(cfg.task.config, "shape", "")),
+            "components": json.dumps({role: c.name for role, c in cfg.components.items()}),
+            "config": json.dumps(resolved_config(cfg), default=_json_default),
+        }
+    )
+    return components
+
+
+@cli.group()
+def runs() -> None:
+    """Recorded runs."""
+
+
+@runs.command("list")
+@click.argument("files", nargs=-1, type=click.Path())
+@click.option(
+    "--dir", "directory", type=click.Path(), help="Where to look (default $BIOMILL_RUNS)."
+)
+@click.option("--json", "as_json", is_flag=True, help="Print JSON.")
+def runs_list(files: tuple[str, ...], directory: str | None, as_json: bool) -> None:
+    """The recordings in the runs directory (or FILES), newest first, from their own
+    properties: task, seed, components, outcome, date, duration."""
+    if files:  # named files must each be readable recordings
+        rows = [run_catalogue.entry(Path(f)).row() for f in files]
+    else:
+        found = run_catalogue.catalogue(Path(directory) if directory else runs_dir())
+        rows = [e.row() if e is not None else {"path": str(p), "error": err} for e, err, p in found]
+    if as_json:
+        _emit(rows)
+        return
+    for r in rows:
+        if "error" in r:
+            click.echo(f"{r['path']}  (unreadable: {r['error']})")
+            continue
+        dur = "" if r["sim_seconds"] is None else f"{r['sim_seconds'] / 60.0:.1f} sim min"
+        state = r["outcome"] if r["finished"] else "unfinished"
+        click.echo(
+            f"{r['started'] or '?':<26} {r['task'] or '?':<22} seed {r['seed']!s:<5} "
+            f"{state:<16} {dur:<14} {r['path']}"
+        )
+
+
+@cli.command()
+@click.argument("run_name", metavar="RUN")
+@click.option("--web", is_flag=True, help="Serve the web viewer on 127.0.0.1 and print its URL.")
+@click.option("--port", type=int, default=0, help="The web viewer's port (default: a free one).")
+def view(run_name: str, web: bool, port: int) -> None:
+    """Open recording RUN (a path, or a name in the runs directory) in the Rerun viewer."""
+    path = run_catalogue.resolve_run(run_name)
+    run_catalogue.check_recording(path)
+    if not web:
+        raise SystemExit(run_catalogue.view_native(path))
+    web_port = port or run_catalogue.free_port()
+    grpc_port = run_catalogue.free_port()
+    proc = run_catalogue.serve_web(path, web_port, grpc_port)
+    click.echo(run_catalogue.web_url(web_port, grpc_port), err=False)
+    click.echo("serving on 127.0.0.1 until Ctrl-C", err=True)
+    try:
+        raise SystemExit(proc.wait())
+    except KeyboardInterrupt:
+        proc.terminate()
+        proc.wait()
 
 
 def read_config(path: Path) -> dict[str, Any]:

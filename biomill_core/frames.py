@@ -44,6 +44,14 @@ class Tool(Frame):
     symbol = "Tool"
 
 
+class Link(Frame):
+    """{Link}: one rigid body of the rig (an arm link, the stand) in its own body frame.
+
+    Used for the rig's geometry in recordings; each body's pose in {R} says where it is."""
+
+    symbol = "Link"
+
+
 class CamRight(Frame):
     """{CamR}: the right camera's optical frame (x right, y down, z forward)."""
 

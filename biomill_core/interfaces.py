@@ -13,12 +13,14 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
+from biomill_core.arrays import FloatArray
 from biomill_core.component import Component
 from biomill_core.context import ControlContext
 from biomill_core.frames import Mi, Pri, R, Tool
 from biomill_core.geometry import Points, Transform
 from biomill_core.values import (
     Anatomy,
+    BodyGeometry,
     BoundaryEstimate,
     CalibrationResult,
     Image,
@@ -27,14 +29,17 @@ from biomill_core.values import (
     LabelScheme,
     MillingPlan,
     MillingSample,
+    PoseTrack,
     ProbeResponse,
     RegistrationResult,
+    RigTrace,
     StereoCalibration,
     StereoPair,
     SurfaceMap,
     TaskConstraint,
     TipTrace,
     ToolTipDetection,
+    TriangleMesh,
     Wrench,
 )
 
@@ -143,6 +148,22 @@ class Rig(ABC):
         """Release the rig. Called once, after the run loop has made it safe."""
 
 
+class Telemetry(ABC):
+    """Implemented by rigs that can say what their drivers buffered, for recordings.
+
+    Reading it must leave the run alone: no motion, no waiting, no random draws (the
+    controller's own sensor reads are ``Arm.stream`` and ``ForceTorqueSensor.stream``)."""
+
+    @abstractmethod
+    def geometry(self) -> tuple[BodyGeometry, ...]:
+        """The rig's bodies as drawn (arm links, drill, stand), each in its own frame."""
+
+    @abstractmethod
+    def trace(self, since_s: float, period_s: float) -> RigTrace:
+        """The buffered control periods after ``since_s`` (rig time), one every ``period_s``;
+        the F/T reading without the simulated sensor noise (drawing it would change the run)."""
+
+
 class Backend(Component, ABC):
     """A source of rigs: the MuJoCo simulation or the real hardware."""
 
@@ -161,6 +182,10 @@ class Evaluator(ABC):
     def evaluate(self, rig: Rig, plan: MillingPlan | None) -> dict[str, Any]:
         """The run's outcome: ``outcome`` (success, membrane_damage or incomplete) and the
         figures behind it (removed volume, overcut, bridges, ...), JSON-ready."""
+
+    @abstractmethod
+    def record_truth(self, rig: Rig, recorder: Recorder) -> None:
+        """Log what only the evaluator knows (under ``truth/``); called beside ``evaluate``."""
 
 
 # ---------------------------------------------------------------- planning and perception
@@ -309,19 +334,66 @@ class Task(Component, ABC):
 
 
 class Recorder(Component, ABC):
-    """Where every stage reports. Entity paths are '/'-separated, e.g. ``plan/tau_open``."""
+    """Where every stage reports. Entity paths are '/'-separated, e.g. ``r/plan/tau_open``.
+
+    An entity's geometry is in the frame of the nearest entity above it placed by ``frame``
+    (the root is {R}): ``r/mi`` placed by T_{Mi->R} holds {Mi}, ``r/mi/pri`` by T_{Pri->Mi}
+    holds {Pri}. Times: the execution step k and the rig's clock (``sim``)."""
 
     @abstractmethod
     def set_time(self, step: int, sim_s: float) -> None:
         """Set the execution step k and the simulated (or rig) time for what follows."""
 
     @abstractmethod
+    def properties(self, values: Mapping[str, str | int | float | bool]) -> None:
+        """Properties of the whole recording (task, seed, config, version, outcome), read by
+        a catalogue without reading the data; a later value of a name replaces it."""
+
+    @abstractmethod
+    def classes(self, scheme: LabelScheme) -> None:
+        """The names (and colours) of the class ids that later labels refer to."""
+
+    @abstractmethod
+    def frame(self, entity: str, transform: Transform[Any, Any]) -> None:
+        """From now on, ``entity`` and everything under it are in ``transform.source``, placed
+        in its parent's frame ``transform.target`` by ``transform``."""
+
+    @abstractmethod
+    def poses(self, entity: str, track: PoseTrack[Any, Any]) -> None:
+        """``frame`` over time on the ``sim`` timeline, in one batch."""
+
+    @abstractmethod
     def scalar(self, entity: str, value: float) -> None: ...
 
     @abstractmethod
+    def series(
+        self, entity: str, time_s: FloatArray, values: FloatArray, names: Sequence[str]
+    ) -> None:
+        """Time series on the ``sim`` timeline in one batch: ``values`` (n, len(names))."""
+
+    @abstractmethod
     def points(
-        self, entity: str, points: Points[Any], labels: Sequence[int] | None = None
-    ) -> None: ...
+        self,
+        entity: str,
+        points: Points[Any],
+        labels: Sequence[int] | None = None,
+        values: Sequence[float] | None = None,
+    ) -> None:
+        """Points, coloured by class (``labels``) or by a value in [0, 1] (``values``)."""
+
+    @abstractmethod
+    def path(self, entity: str, points: Points[Any]) -> None:
+        """A polyline through ``points`` in order (a planned or executed tool path)."""
+
+    @abstractmethod
+    def mesh(
+        self,
+        entity: str,
+        mesh: TriangleMesh[Any],
+        labels: Sequence[int] | None = None,
+        rgba: tuple[float, float, float, float] | None = None,
+    ) -> None:
+        """A triangle mesh, coloured per vertex by class (``labels``) or in one colour."""
 
     @abstractmethod
     def curve(self, entity: str, x: Sequence[float], y: Sequence[float]) -> None:
@@ -331,7 +403,15 @@ class Recorder(Component, ABC):
     def image(self, entity: str, image: Image) -> None: ...
 
     @abstractmethod
+    def segmentation(self, entity: str, mask: LabelMask) -> None:
+        """A per-pixel class mask (its classes named by ``classes``)."""
+
+    @abstractmethod
     def text(self, entity: str, message: str) -> None: ...
+
+    @abstractmethod
+    def document(self, entity: str, data: Mapping[str, Any]) -> None:
+        """A JSON-ready mapping (the outcome), kept as JSON."""
 
     @abstractmethod
     def close(self) -> None:

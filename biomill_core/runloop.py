@@ -12,9 +12,11 @@ import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
+from datetime import UTC, datetime
 from types import FrameType
 from typing import Any
 
+from biomill_core import __version__, recording
 from biomill_core.config import ROLES, RunConfig
 from biomill_core.context import ControlContext, MillingState
 from biomill_core.errors import BiomillError, ConfigError
@@ -140,13 +142,18 @@ class RunReport:
         """membrane_damage whenever the evaluator found it (a fault stops a run, it does not
         undo a damage); else aborted on a fault; else the evaluator's outcome, or
         ``terminated`` without one."""
-        if self.evaluation is not None and self.evaluation.get("membrane_damage"):
-            return "membrane_damage"
-        if self.fault is not None:
-            return "aborted"
-        if self.evaluation is not None:
-            return str(self.evaluation["outcome"])
-        return "terminated" if self.terminated else "aborted"
+        return outcome_of(self.evaluation, self.fault, self.terminated)
+
+
+def outcome_of(evaluation: dict[str, Any] | None, fault: str | None, terminated: bool) -> str:
+    """``RunReport.outcome`` from its parts (the recording's properties need it first)."""
+    if evaluation is not None and evaluation.get("membrane_damage"):
+        return "membrane_damage"
+    if fault is not None:
+        return "aborted"
+    if evaluation is not None:
+        return str(evaluation["outcome"])
+    return "terminated" if terminated else "aborted"
 
 
 def run_procedure(c: Components, seed: int, max_steps: int = 100_000) -> RunReport:
@@ -160,6 +167,7 @@ def _run(c: Components, seed: int, max_steps: int, signals: _Signals) -> RunRepo
     rec = c.recorder
     wall0 = time.perf_counter()
     rig: Rig | None = None
+    log: recording.RunLog | None = None
     ctx: ControlContext | None = None
     reg: RegistrationResult | None = None
     cal: CalibrationResult | None = None
@@ -167,14 +175,15 @@ def _run(c: Components, seed: int, max_steps: int, signals: _Signals) -> RunRepo
     fault: str | None = None
     stage = "connect"
     try:
+        rec.properties({"seed": seed, "version": __version__, "started": _now_iso()})
         rig = c.backend.connect(c.task.specimen, seed)
         rec.set_time(0, rig.now_s())
+        log = recording.RunLog(rig, rec)
 
         stage = "prior"
         anatomy = c.prior.load()
         constraint = c.task.constraint(anatomy)
-        rec.points("prior/surface", anatomy.surface.vertices, anatomy.labels.tolist())
-        rec.points("prior/contour", constraint.contour.points)
+        recording.prior(rec, anatomy, constraint)
 
         stage = "reconstruction"
         home = rig.arm.tip()
@@ -182,10 +191,10 @@ def _run(c: Components, seed: int, max_steps: int, signals: _Signals) -> RunRepo
         pair = rig.camera.capture()
         rig.arm.follow(home, RETURN_SPEED_MM_S)
         stereo = rig.camera.calibration()
-        rec.image("mscs/left", pair.left)
-        rec.image("mscs/right", pair.right)
+        log.drain()
+        recording.stereo(rec, pair)
         surface = c.reconstructor.reconstruct(pair, stereo)
-        rec.points("mi/surface", surface.points)
+        recording.surface(rec, surface)
 
         stage = "segmentation"
         mask = c.segmenter.segment(pair.left, anatomy.scheme)
@@ -195,30 +204,30 @@ def _run(c: Components, seed: int, max_steps: int, signals: _Signals) -> RunRepo
                 f"{anatomy.scheme.names}"
             )
         labelled = label_surface(surface, mask, stereo.left)
-        rec.points("mi/labelled", surface.points, labelled.labels.tolist())
+        recording.segmentation(rec, mask, labelled)
 
         stage = "registration"
         reg = c.registrar.register(anatomy, labelled)
-        rec.scalar("registration/fitness", reg.fitness)
-        rec.scalar("registration/inlier_rmse_mm", reg.inlier_rmse_mm)
+        recording.registration(rec, reg)
 
         stage = "calibration"
         cal = c.calibrator.calibrate(rig, c.detector, stereo, surface)
-        rec.curve(
-            "calibration/residuals_mm",
-            list(range(len(cal.residuals_mm))),
-            cal.residuals_mm.tolist(),
-        )
+        rec.set_time(0, rig.now_s())
+        log.drain()
+        recording.calibration(rec, cal)
 
         stage = "trajectory"
         plan = c.trajectory.plan(constraint, reg.transform, surface, cal.transform)
-        rec.points("plan/tau_open", plan.tau_open)
+        recording.plan(rec, plan)
 
         stage = "control"
         ctx = c.controller.start(plan)
         while not ctx.state.terminal and ctx.k < max_steps:
             rec.set_time(ctx.k, rig.now_s())
             c.controller.step(ctx, rig, c.perceiver, rec)
+            rec.set_time(ctx.k, rig.now_s())
+            log.drain()
+            log.step(ctx)
         if not ctx.state.terminal:
             raise BiomillError(f"controller did not terminate within {max_steps} steps")
         if ctx.state is MillingState.ABORTED:
@@ -232,7 +241,9 @@ def _run(c: Components, seed: int, max_steps: int, signals: _Signals) -> RunRepo
             ctx.enter(MillingState.ABORTED)
     finally:
         signals.deferring = True
-        sim_s, evaluation, safe_state = _safe_stop(rig, rec, fault, c.backend, plan)
+        sim_s, evaluation, safe_state = _safe_stop(
+            rig, rec, fault, c.backend, plan, log, ctx, wall0
+        )
     states = tuple(ctx.states) if ctx is not None else ()
     return RunReport(
         states=states,
@@ -249,8 +260,19 @@ def _run(c: Components, seed: int, max_steps: int, signals: _Signals) -> RunRepo
     )
 
 
+def _now_iso() -> str:
+    return datetime.now(UTC).isoformat(timespec="seconds")
+
+
 def _safe_stop(
-    rig: Rig | None, rec: Recorder, fault: str | None, backend: Backend, plan: MillingPlan | None
+    rig: Rig | None,
+    rec: Recorder,
+    fault: str | None,
+    backend: Backend,
+    plan: MillingPlan | None,
+    log: recording.RunLog | None = None,
+    ctx: ControlContext | None = None,
+    wall0: float | None = None,
 ) -> tuple[float, dict[str, Any] | None, dict[str, Any] | None]:
     """Spindle off, tool retracted, outcome evaluated (simulations), recording flushed: each
     step tried even if one fails."""
@@ -275,6 +297,16 @@ def _safe_stop(
                 evaluation = backend.evaluate(rig, plan)
             except Exception as exc:
                 problems.append(f"evaluation failed: {exc}")
+            try:
+                backend.record_truth(rig, rec)
+            except Exception as exc:
+                problems.append(f"recording the truth failed: {exc}")
+        if log is not None:
+            try:
+                rec.set_time(ctx.k if ctx is not None else 0, sim_s)
+                log.drain()  # the retract
+            except Exception as exc:
+                problems.append(f"recording the rig's last moves failed: {exc}")
         safe_state: dict[str, Any] | None = {"problems": problems}
         try:
             safe_state = {
@@ -291,8 +323,12 @@ def _safe_stop(
             rec.text("run/fault", fault)
         for p in problems:
             rec.text("run/safe_stop", p)
-        if evaluation is not None:
-            rec.text("run/evaluation", str(evaluation))
+        terminated = fault is None and ctx is not None and ctx.state is MillingState.TERM
+        outcome = outcome_of(evaluation, fault, terminated)
+        rec.document("run/outcome", {"outcome": outcome, "fault": fault, "evaluation": evaluation})
+        wall_s = 0.0 if wall0 is None else time.perf_counter() - wall0
+        refinements = ctx.refinement_iterations if ctx is not None else 0
+        rec.properties(recording.describe_end(outcome, fault, sim_s, wall_s, refinements))
         end = (
             "completed"
             if fault is None

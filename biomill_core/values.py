@@ -11,10 +11,11 @@ from dataclasses import dataclass, field
 from typing import Generic
 
 import numpy as np
+from numpy.typing import NDArray
 
 from biomill_core.arrays import FloatArray, IntArray, frozen
 from biomill_core.errors import InputError
-from biomill_core.frames import B, CamRight, F, Mi, Pri, R
+from biomill_core.frames import A, B, CamRight, F, Link, Mi, Pri, R, Tool
 from biomill_core.geometry import Directions, Points, Transform
 
 # ---------------------------------------------------------------- point sets and surfaces
@@ -554,3 +555,78 @@ class MillingPlan:
         n = self.surface_path.normals.uvw
         offset = self.burr_radius_mm - depth.depths_mm
         return Points(R, p + offset[:, None] * n)
+
+
+# ---------------------------------------------------------------- a rig's buffers, for recordings
+
+
+@dataclass(frozen=True)
+class BodyGeometry:
+    """One rigid body of the rig as drawn: ``mesh`` in the body's own frame {Link} (mm),
+    its colour ``rgba`` in [0, 1], its ``pose`` T_{Link->R} when asked (bodies not
+    ``moving`` keep it; the others are posed over time by a ``RigTrace``)."""
+
+    name: str
+    mesh: TriangleMesh[Link]
+    rgba: tuple[float, float, float, float]
+    moving: bool
+    pose: Transform[Link, R]
+
+
+@dataclass(frozen=True)
+class PoseTrack(Generic[A, B]):
+    """T_{A->B} over time: ``matrices`` (n, 4, 4) homogeneous (mm) at ``time_s`` (n,)."""
+
+    source: type[A]
+    target: type[B]
+    time_s: FloatArray
+    matrices: FloatArray
+
+    def __post_init__(self) -> None:
+        n = len(self.time_s)
+        t = frozen(self.time_s, shape=(n,), what="PoseTrack.time_s")
+        if np.any(np.diff(t) < 0):
+            raise InputError("PoseTrack.time_s: must be non-decreasing")
+        m = frozen(self.matrices, shape=(n, 4, 4), what="PoseTrack.matrices")
+        rot = m[:, :3, :3]
+        if n and not np.allclose(rot @ rot.transpose(0, 2, 1), np.eye(3), atol=1e-6):
+            raise InputError("PoseTrack.matrices: a rotation block is not a rotation")
+        object.__setattr__(self, "time_s", t)
+        object.__setattr__(self, "matrices", m)
+
+    def __len__(self) -> int:
+        return int(self.time_s.shape[0])
+
+    def every(self, n: int) -> PoseTrack[A, B]:
+        """Every n-th pose (the first kept)."""
+        return PoseTrack(self.source, self.target, self.time_s[::n], self.matrices[::n])
+
+
+@dataclass(frozen=True)
+class RigTrace:
+    """What the rig's drivers buffered over a span, sampled every few control periods,
+    oldest first: the tared F/T reading in {Tool} (``force_n``, ``torque_nmm`` (n, 3)),
+    whether the spindle ran, the tool pose from the encoders, and the poses of the rig's
+    moving bodies by name (as its geometry names them)."""
+
+    time_s: FloatArray
+    force_n: FloatArray
+    torque_nmm: FloatArray
+    spindle: NDArray[np.bool_]
+    tool: PoseTrack[Tool, R]
+    bodies: Mapping[str, PoseTrack[Link, R]]
+
+    def __post_init__(self) -> None:
+        n = len(self.time_s)
+        t = frozen(self.time_s, shape=(n,), what="RigTrace.time_s")
+        object.__setattr__(self, "time_s", t)
+        for name in ("force_n", "torque_nmm"):
+            arr = frozen(getattr(self, name), shape=(n, 3), what=f"RigTrace.{name}")
+            object.__setattr__(self, name, arr)
+        spin = frozen(self.spindle, shape=(n,), dtype=np.bool_, what="RigTrace.spindle")
+        object.__setattr__(self, "spindle", spin)
+        if len(self.tool) != n:
+            raise InputError("RigTrace.tool: one pose per sample is required")
+
+    def __len__(self) -> int:
+        return int(self.time_s.shape[0])

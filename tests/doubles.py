@@ -12,9 +12,10 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from biomill_core.arrays import FloatArray
 from biomill_core.component import ComponentSpec, NoConfig
 from biomill_core.context import ControlContext, MillingState
-from biomill_core.frames import CamRight, Mi, Pri, R, Tool
+from biomill_core.frames import CamRight, Link, Mi, Pri, R, Tool
 from biomill_core.geometry import Directions, Points, Transform
 from biomill_core.hookspecs import hookimpl
 from biomill_core.interfaces import (
@@ -33,11 +34,13 @@ from biomill_core.interfaces import (
     StereoCamera,
     SurfaceReconstructor,
     Task,
+    Telemetry,
     ToolTipDetector,
     TrajectoryOptimiser,
 )
 from biomill_core.values import (
     Anatomy,
+    BodyGeometry,
     BoundaryEstimate,
     CalibrationResult,
     CameraIntrinsics,
@@ -50,8 +53,10 @@ from biomill_core.values import (
     MillingPath,
     MillingPlan,
     MillingSample,
+    PoseTrack,
     ProbeResponse,
     RegistrationResult,
+    RigTrace,
     StereoCalibration,
     StereoPair,
     SurfaceMap,
@@ -149,13 +154,65 @@ class FakeRig(Rig):
         EVENTS.append("close")
 
 
+class TracedArm(FakeArm):
+    """Each move takes one rig second and leaves ten buffered samples along it."""
+
+    def __init__(self, rig: TelemetryRig) -> None:
+        super().__init__()
+        self._rig = rig
+
+    def follow(self, path: Points[R], speed_mm_s: float, max_force_n: float = math.inf) -> None:
+        start = self._tip.copy()
+        super().follow(path, speed_mm_s, max_force_n)
+        rig = self._rig
+        for i in range(1, 11):
+            rig.t += 0.1
+            rig.samples.append((rig.t, start + (self._tip - start) * i / 10, rig.spindle.running))
+
+
+class TelemetryRig(FakeRig, Telemetry):
+    """A scripted rig that also reports its buffers: one box-shaped arm link at the tool."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._arm = TracedArm(self)
+        self.samples: list[tuple[float, np.ndarray, bool]] = []
+
+    def geometry(self) -> tuple[BodyGeometry, ...]:
+        xyz = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], float)
+        faces = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5]])
+        mesh = TriangleMesh(Points(Link, xyz), faces, Directions(Link, xyz - 0.5))
+        base = Transform.identity(Link, R)
+        return (
+            BodyGeometry("base", mesh, (0.5, 0.5, 0.5, 1.0), False, base),
+            BodyGeometry("link", mesh, (1.0, 0.0, 1.0, 1.0), True, base),  # magenta: findable
+        )
+
+    def trace(self, since_s: float, period_s: float) -> RigTrace:
+        rows = [r for r in self.samples if r[0] > since_s]
+        t = np.array([r[0] for r in rows])
+        m = np.tile(np.eye(4), (len(rows), 1, 1))
+        if rows:
+            m[:, :3, 3] = np.array([r[1] for r in rows])
+        force = np.zeros((len(rows), 3))
+        force[:, 2] = -np.array([float(r[2]) for r in rows])  # 1 N thrust while spinning
+        return RigTrace(
+            t,
+            force,
+            np.zeros((len(rows), 3)),
+            np.array([r[2] for r in rows], dtype=bool),
+            PoseTrack(Tool, R, t, m),
+            {"link": PoseTrack(Link, R, t, m)},
+        )
+
+
 class FakeBackend(Backend):
     def __init__(self, config: NoConfig) -> None:
         self.config = config
 
     def connect(self, specimen: str, seed: int) -> Rig:
         EVENTS.append(f"connect {specimen} {seed}")
-        return FakeRig()
+        return TelemetryRig()
 
 
 def flat_anatomy() -> Anatomy:
@@ -335,11 +392,46 @@ class ListRecorder(Recorder):
     def set_time(self, step: int, sim_s: float) -> None:
         pass
 
+    def properties(self, values: Mapping[str, str | int | float | bool]) -> None:
+        ListRecorder.log.append(("properties", ",".join(sorted(values))))
+
+    def classes(self, scheme: LabelScheme) -> None:
+        ListRecorder.log.append(("classes", ",".join(scheme.names)))
+
+    def frame(self, entity: str, transform: Transform[Any, Any]) -> None:
+        ListRecorder.log.append(("frame", entity))
+
+    def poses(self, entity: str, track: PoseTrack[Any, Any]) -> None:
+        ListRecorder.log.append(("poses", entity))
+
     def scalar(self, entity: str, value: float) -> None:
         ListRecorder.log.append(("scalar", entity))
 
-    def points(self, entity: str, points: Points[Any], labels: Sequence[int] | None = None) -> None:
+    def series(
+        self, entity: str, time_s: FloatArray, values: FloatArray, names: Sequence[str]
+    ) -> None:
+        ListRecorder.log.append(("series", entity))
+
+    def points(
+        self,
+        entity: str,
+        points: Points[Any],
+        labels: Sequence[int] | None = None,
+        values: Sequence[float] | None = None,
+    ) -> None:
         ListRecorder.log.append(("points", entity))
+
+    def path(self, entity: str, points: Points[Any]) -> None:
+        ListRecorder.log.append(("path", entity))
+
+    def mesh(
+        self,
+        entity: str,
+        mesh: TriangleMesh[Any],
+        labels: Sequence[int] | None = None,
+        rgba: tuple[float, float, float, float] | None = None,
+    ) -> None:
+        ListRecorder.log.append(("mesh", entity))
 
     def curve(self, entity: str, x: Sequence[float], y: Sequence[float]) -> None:
         ListRecorder.log.append(("curve", entity))
@@ -347,8 +439,14 @@ class ListRecorder(Recorder):
     def image(self, entity: str, image: Image) -> None:
         ListRecorder.log.append(("image", entity))
 
+    def segmentation(self, entity: str, mask: LabelMask) -> None:
+        ListRecorder.log.append(("segmentation", entity))
+
     def text(self, entity: str, message: str) -> None:
         ListRecorder.log.append(("text", f"{entity}: {message}"))
+
+    def document(self, entity: str, data: Mapping[str, Any]) -> None:
+        ListRecorder.log.append(("document", entity))
 
     def close(self) -> None:
         ListRecorder.log.append(("close", ""))

@@ -36,14 +36,18 @@ def test_stages_run_in_order_and_all_report() -> None:
     assert "register 2" in EVENTS  # both reconstructed points got the segmenter's class
     entities = {e for _, e in ListRecorder.log}
     for want in (
-        "prior/surface",
-        "prior/contour",
+        "r/mi/pri/surface",
+        "r/mi/pri/contour",
+        "r/mi/pri",  # T_{Pri->Mi}, from the registration
+        "r/mi",  # T_{Mi->R}, from the calibration
         "mscs/left",
-        "mi/surface",
-        "mi/labelled",
+        "mscs/left/segmentation",
+        "r/mi/surface",
+        "r/mi/labelled",
         "registration/fitness",
         "calibration/residuals_mm",
-        "plan/tau_open",
+        "r/plan/tau_open",
+        "run/outcome",
         "controller/u_k",
         "run/end: completed",
     ):

@@ -35,7 +35,7 @@ from annotated_types import Ge, Gt, Le
 from biomill_core.arrays import FloatArray, IntArray
 from biomill_core.component import ComponentSpec
 from biomill_core.errors import HardwareFault, InputError
-from biomill_core.frames import Mi, R, Tool
+from biomill_core.frames import Link, Mi, R, Specimen, Tool
 from biomill_core.geometry import Points, Transform
 from biomill_core.hookspecs import hookimpl
 from biomill_core.interfaces import (
@@ -43,12 +43,24 @@ from biomill_core.interfaces import (
     Backend,
     Evaluator,
     ForceTorqueSensor,
+    Recorder,
     Rig,
     Spindle,
     StereoCamera,
+    Telemetry,
 )
-from biomill_core.values import MillingPlan, StereoCalibration, StereoPair, TipTrace, Wrench
+from biomill_core.values import (
+    BodyGeometry,
+    MillingPlan,
+    PoseTrack,
+    RigTrace,
+    StereoCalibration,
+    StereoPair,
+    TipTrace,
+    Wrench,
+)
 from biomill_hardware.material import Workpiece, ft_noise
+from biomill_hardware.mujoco import visual
 from biomill_hardware.mujoco.robot import (
     BURR_RADIUS_M,
     BURR_SITE,
@@ -177,6 +189,7 @@ class _Engine:
         # Cartesian compliance at the burr from the servo gains (mm/N), for contact balance.
         jac = self.kin.jacobian(self.q_cmd)[:3]
         self.compliance_mm_n: FloatArray = 1000.0 * jac @ np.diag(1.0 / self.servo.kp) @ jac.T
+        self.moving: list[int] | None = None  # bodies a recording poses, found when asked
         self.last_wrench: Wrench | None = None
         self.last_wrench_time = -1.0
         # The F/T driver's buffer: time and raw reading of every control period (a ring).
@@ -185,6 +198,7 @@ class _Engine:
         # The robot controller's buffer, filled in the same period: the link angles, turned
         # into encoder readings and a burr position only when asked (the loop pays no FK).
         self.q_buf = np.zeros((FT_BUFFER, self.kin.nq))
+        self.spin_buf = np.zeros(FT_BUFFER, dtype=np.bool_)  # the spindle, for recordings
         # the F/T site relative to the burr centre, in the tool's axes (a rigid offset)
         self.site_in_tool = self.data.site_xmat[self.burr].reshape(3, 3).T @ (
             self.data.site_xpos[self.ft_site] - self.data.site_xpos[self.burr]
@@ -255,6 +269,7 @@ class _Engine:
         row[1:4] = s[self.f_adr : self.f_adr + 3]
         row[4:7] = s[self.t_adr : self.t_adr + 3]
         self.q_buf[self.ft_count % FT_BUFFER] = self.data.qpos[self.servo.qadr]
+        self.spin_buf[self.ft_count % FT_BUFFER] = self.spinning
         self.ft_count += 1
 
     def track(self, knots_mm: FloatArray, speed_mm_s: float, max_force_n: float = math.inf) -> None:
@@ -378,6 +393,26 @@ class _Engine:
         ).reshape(-1, 3)
         return TipTrace(self.ft_buf[order, 0].copy(), Points(R, xyz))
 
+    def trace(self, since_s: float, period_s: float) -> RigTrace:
+        """The buffered periods after ``since_s``, one every ``period_s``, for a recording:
+        tared F/T without noise (no draw from the run's generator), encoder poses."""
+        order = self._buffered_after(since_s)
+        step = max(1, round(period_s / self.config.control_dt_s))
+        order = order[::step]
+        rows = self.ft_buf[order]
+        f = -(rows[:, 1:4] - self.bias[:3])
+        m = -(rows[:, 4:7] - self.bias[3:]) * 1000.0 + np.cross(self.site_in_tool * 1000.0, f)
+        if self.moving is None:
+            self.moving = visual.moving_bodies(self.model)
+        q = self.servo.te.motor(self.q_buf[order])
+        body_r, tool_r = visual.pose_samples(self.model, self.servo.qadr, q, self.moving, self.burr)
+        t = rows[:, 0].copy()
+        bodies = {
+            self.model.body(b).name: PoseTrack(Link, R, t, body_r[:, j])
+            for j, b in enumerate(self.moving)
+        }
+        return RigTrace(t, f, m, self.spin_buf[order], PoseTrack(Tool, R, t, tool_r), bodies)
+
 
 _HIDDEN: weakref.WeakKeyDictionary[MujocoRig, _Engine] = weakref.WeakKeyDictionary()
 
@@ -495,7 +530,7 @@ class MujocoSpindle(Spindle):
         return self._engine.spinning
 
 
-class MujocoRig(Rig):
+class MujocoRig(Rig, Telemetry):
     """One specimen in the MuJoCo world. Build it through ``MujocoBackend.connect``.
 
     ``material`` and ``microscope`` are injectable for tests; by default the world part's
@@ -553,6 +588,12 @@ class MujocoRig(Rig):
     def now_s(self) -> float:
         return float(self._engine.data.time)
 
+    def geometry(self) -> tuple[BodyGeometry, ...]:
+        return visual.geometry(self._engine.model, self._engine.data)
+
+    def trace(self, since_s: float, period_s: float) -> RigTrace:
+        return self._engine.trace(since_s, period_s)
+
     def close(self) -> None:
         e = self._engine
         if e.closed:
@@ -583,6 +624,28 @@ class MujocoBackend(Backend, Evaluator):
             raise InputError("this rig's material is a stand-in and cannot be evaluated")
         ev = engine.material.evaluate(contour_xy, sim_time_s=float(engine.data.time))
         return {k: (v.item() if isinstance(v, np.generic) else v) for k, v in asdict(ev).items()}
+
+    def record_truth(self, rig: Rig, recorder: Recorder) -> None:
+        """The truth beside the estimates: the microscope's true T_{Mi->R}, the specimen's
+        pose T_{Spec->R} and its outer surface, the burr where it really is."""
+        engine = _engine_of(rig)
+        truth = engine.truth
+        if rig._handles is not None:  # type: ignore[attr-defined]
+            recorder.frame("truth/mi", true_mi_to_r(rig))
+        recorder.frame("truth/specimen", truth.pose)
+        # the outer surface as milled so far, coloured by the share of the shell removed
+        x, y = truth.grid.axes()
+        stride = max(1, round(0.1 / truth.grid.cell_mm))  # 0.1 mm: a groove is ~1 mm wide
+        top = np.asarray(getattr(engine.material, "top_z_mm", truth.outer_z_mm))
+        sl = (slice(None, None, stride), slice(None, None, stride))
+        xx, yy = np.meshgrid(x[sl[1]], y[sl[0]])
+        full = (truth.outer_z_mm - truth.inner_z_mm)[sl]
+        removed = (truth.outer_z_mm - top)[sl] / np.maximum(full, 1e-6)
+        xyz = np.column_stack([xx.ravel(), yy.ravel(), top[sl].ravel()])
+        recorder.points(
+            "truth/specimen/outer", Points(Specimen, xyz), values=removed.ravel().tolist()
+        )
+        recorder.points("truth/burr", true_burr(rig))
 
     def connect(self, specimen: str, seed: int) -> Rig:
         if specimen not in SPECIMENS:

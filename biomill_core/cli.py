@@ -14,7 +14,7 @@ from typing import Any
 import click
 import numpy as np
 
-from biomill_core import __version__
+from biomill_core import __version__, recording
 from biomill_core import runs as run_catalogue
 from biomill_core.config import (
     RunConfig,
@@ -234,14 +234,7 @@ def experiment(ctx: click.Context, name: str | None, as_json: bool, show_help: b
 def _described(registry: Registry, cfg: RunConfig) -> Components:
     """The run's components, its recorder told what the run is (a catalogue reads it)."""
     components = build(registry, cfg)
-    components.recorder.properties(
-        {
-            "task": cfg.task.name,
-            "shape": str(getattr(cfg.task.config, "shape", "")),
-            "components": json.dumps({role: c.name for role, c in cfg.components.items()}),
-            "config": json.dumps(resolved_config(cfg), default=_json_default),
-        }
-    )
+    components.recorder.properties(recording.describe(cfg))
     return components
 
 
@@ -318,12 +311,7 @@ def read_config(path: Path) -> dict[str, Any]:
     return data
 
 
-def resolved_config(cfg: RunConfig) -> dict[str, Any]:
-    """Every role's component and all its parameters, as ``--config`` reads them back."""
-    out: dict[str, Any] = {"seed": cfg.seed}
-    for role, choice in {"task": cfg.task, **cfg.components}.items():
-        out[role] = {"name": choice.name, **dataclasses.asdict(choice.config)}
-    return out
+resolved_config = recording.resolved_config
 
 
 def parse_cli_options(config_type: type[Any], args: Sequence[str], where: str) -> Any:

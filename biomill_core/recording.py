@@ -9,6 +9,8 @@ drivers buffered (``Telemetry``); ground truth is the evaluator's to log, under 
 
 from __future__ import annotations
 
+import dataclasses
+import json
 from collections.abc import Mapping
 from typing import Any
 
@@ -16,6 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from biomill_core.arrays import FloatArray
+from biomill_core.config import RunConfig
 from biomill_core.context import ControlContext, MillingState
 from biomill_core.frames import R
 from biomill_core.geometry import Points
@@ -146,6 +149,32 @@ class RunLog:
             xyz = np.array([latest[i].location.xyz[0] for i in idx])
             gamma = [ctx.gamma_by_index.get(i, 0.0) for i in idx]
             self._rec.points(f"{ROOT}/perception/probes", Points(R, xyz), values=gamma)
+
+
+def resolved_config(cfg: RunConfig) -> dict[str, Any]:
+    """Every role's component and all its parameters, as ``--config`` reads them back."""
+    out: dict[str, Any] = {"seed": cfg.seed}
+    for role, choice in {"task": cfg.task, **cfg.components}.items():
+        out[role] = {"name": choice.name, **dataclasses.asdict(choice.config)}
+    return out
+
+
+def describe(cfg: RunConfig) -> Mapping[str, str | int | float | bool]:
+    """The recording properties of a run from its config (a catalogue lists them)."""
+    return {
+        "task": cfg.task.name,
+        "shape": str(getattr(cfg.task.config, "shape", "")),
+        "components": json.dumps({role: c.name for role, c in cfg.components.items()}),
+        "config": json.dumps(resolved_config(cfg), default=_plain),
+    }
+
+
+def _plain(o: Any) -> Any:
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
 def describe_end(

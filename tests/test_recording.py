@@ -295,3 +295,27 @@ def test_the_web_viewer_command_listens_on_localhost_only(tmp_path: Path) -> Non
     assert cmd[cmd.index("--bind") + 1] == "127.0.0.1"
     assert runs.web_url(9001, 9002).startswith("http://127.0.0.1:9001/?url=rerun%2Bhttp")
     assert os.path.basename(cmd[0]) == "rerun"
+
+
+def test_a_campaign_keeps_one_recording_per_trial_named_by_it(tmp_path: Path) -> None:
+    from biomill_plugins.experiments.campaign import CampaignOptions, Job, run_campaign
+
+    reg = Registry.load([DoublesPlugin(), recorders], entry_points=False)
+    jobs = [Job(f"square/{s}", ("task.name=square",), s) for s in (3, 4)]
+    options = CampaignOptions(
+        workers=1, out=str(tmp_path / "out"), record_dir=str(tmp_path / "rec")
+    )
+    done = run_campaign(reg, "fake", options, jobs)
+    assert [t.outcome for t in done.values()] == ["terminated", "terminated"]
+    for seed in (3, 4):
+        props = {
+            k: v[-1][0]
+            for k, v in _columns(tmp_path / "rec" / f"square-{seed}.rrd")[
+                "/__properties/biomill"
+            ].items()
+        }
+        assert props["seed"] == seed and props["task"] == "square" and props["finished"]
+        assert json.loads(props["config"])["seed"] == seed  # the resolved config, read back
+    # the results file keeps the trial as configured, not where it was recorded
+    rows = (tmp_path / "out" / "trials.jsonl").read_text()
+    assert "recorder.path" not in rows

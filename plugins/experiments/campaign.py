@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import re
 import socket
 import traceback
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -42,12 +43,14 @@ class CampaignOptions:
 
     ``workers``: local processes (0 = every core); ``out``: a results directory;
     ``resume``: skip the trials already in ``out``; ``ray``: ``auto`` or a cluster address
-    (then ``workers`` is ignored)."""
+    (then ``workers`` is ignored); ``record_dir``: keep one Rerun recording per trial there,
+    named by the trial (``circle/3`` -> ``circle-3.rrd``)."""
 
     workers: int = 0
     out: str = ""
     resume: bool = False
     ray: str = ""
+    record_dir: str = ""
 
     def __post_init__(self) -> None:
         if self.workers < 0:
@@ -92,17 +95,31 @@ def run_campaign(
     )
     done = store.done() if store else {}
     todo = [j for j in jobs if j.key not in done]
+    by_key = {j.key: j for j in todo}
+    run = [recorded(j, Path(options.record_dir)) for j in todo] if options.record_dir else todo
     for job, trial in tqdm(
-        _execute(registry, options, todo, runner),
+        _execute(registry, options, run, runner),
         total=len(todo),
         desc=name,
         unit="trial",
         leave=False,
     ):
         done[job.key] = trial
-        if store:
-            store.append(job, trial)
+        if store:  # as configured: where it was recorded is not what it measured
+            store.append(by_key[job.key], trial)
     return {k: done[k] for k in keys}
+
+
+def recorded(job: Job, directory: Path) -> Job:
+    """``job`` recording itself to ``directory``, in a file named by its key."""
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"cannot create recording directory {str(directory)!r}: {exc}") from None
+    name = re.sub(r"[^A-Za-z0-9._=-]+", "-", job.key).strip("-") or "trial"
+    path = json.dumps(str(directory.resolve() / f"{name}.rrd"))
+    sets = ("recorder.name=rerun", f"recorder.path={path}", "recorder.overwrite=true")
+    return dataclasses.replace(job, overrides=(*job.overrides, *sets))
 
 
 def write_result(options: CampaignOptions, result: Mapping[str, Any]) -> None:

@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from biomill_core import recording
 from biomill_core.config import apply_overrides, resolve
 from biomill_core.registry import Registry
 from biomill_core.runloop import build, run_procedure
@@ -90,7 +91,9 @@ class Trial:
 
 def run_trial(registry: Registry, overrides: Sequence[str], seed: int) -> Trial:
     cfg = resolve(registry, apply_overrides({}, [*overrides, f"seed={seed}"]))
-    report = run_procedure(build(registry, cfg), cfg.seed)
+    components = build(registry, cfg)
+    components.recorder.properties(recording.describe(cfg))
+    report = run_procedure(components, cfg.seed)
     if report.interrupted is not None:
         raise KeyboardInterrupt  # the run stopped safely; the campaign stops, unrecorded
     return Trial(

@@ -83,6 +83,12 @@ def plugins(as_json: bool) -> None:
 @click.option("--seed", type=int, help="Specimen seed.")
 @click.option("--record", type=click.Path(dir_okay=False), help="Write a Rerun .rrd here.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing --record file.")
+@click.option(
+    "--live",
+    is_flag=True,
+    help="Stream to a Rerun viewer (spawned) while the run goes on; also recorded to --record, "
+    "or to a new file in the runs directory.",
+)
 @click.option("--config", "config_file", type=click.Path(dir_okay=False), help="TOML run config.")
 @click.option("--set", "sets", multiple=True, metavar="ROLE.PARAM=VALUE", help="Override a value.")
 @click.option("--json", "as_json", is_flag=True, help="Print the run's result as JSON.")
@@ -93,6 +99,7 @@ def run(
     seed: int | None,
     record: str | None,
     overwrite: bool,
+    live: bool,
     config_file: str | None,
     sets: tuple[str, ...],
     as_json: bool,
@@ -107,10 +114,14 @@ def run(
         overrides.append(f"backend.name={backend}")
     if seed is not None:
         overrides.append(f"seed={seed}")
+    if live and record is None:
+        record = str(new_run_path(task, seed or 0))
     if record is not None:
         overrides += ["recorder.name=rerun", f"recorder.path={json.dumps(record)}"]
         if overwrite:
             overrides.append("recorder.overwrite=true")
+        if live:
+            overrides.append("recorder.live=true")
     cfg = resolve(registry, apply_overrides(raw, [*overrides, *sets]))
     report = run_procedure(_described(registry, cfg), cfg.seed)
     result = {

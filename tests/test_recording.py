@@ -113,6 +113,14 @@ def _columns(path: Path) -> dict[str, dict[str, list[Any]]]:
     return out
 
 
+def _columns_so_far(path: Path) -> dict[str, dict[str, list[Any]]]:
+    """What a file being written holds so far (nothing while its last message is partial)."""
+    try:
+        return _columns(path) if path.exists() else {}
+    except RuntimeError:
+        return {}
+
+
 def _matrix(cols: dict[str, list[Any]], row: int = -1) -> np.ndarray:
     m = np.eye(4)
     m[:3, :3] = Rotation.from_quat(cols["Transform3D:quaternion"][row][0]).as_matrix()
@@ -319,3 +327,43 @@ def test_a_campaign_keeps_one_recording_per_trial_named_by_it(tmp_path: Path) ->
     # the results file keeps the trial as configured, not where it was recorded
     rows = (tmp_path / "out" / "trials.jsonl").read_text()
     assert "recorder.path" not in rows
+
+
+def test_a_live_run_streams_to_the_viewer_listening_and_still_writes_its_file(
+    tmp_path: Path,
+) -> None:
+    import socket
+    import time
+
+    from biomill_core.frames import R
+    from biomill_core.geometry import Points
+    from biomill_core.runs import free_port, rerun_executable
+    from biomill_plugins.recorders import RerunConfig, RerunRecorder
+
+    port = free_port()
+    received = tmp_path / "received.rrd"
+    # a viewer-side gRPC server that saves what it receives (a native viewer needs a display)
+    server = subprocess.Popen(
+        [rerun_executable(), "--port", str(port), "--bind", "127.0.0.1", "--save", str(received)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        end = time.monotonic() + 30
+        while socket.socket().connect_ex(("127.0.0.1", port)) != 0:
+            assert time.monotonic() < end and server.poll() is None, "no gRPC server"
+            time.sleep(0.2)
+        path = tmp_path / "live.rrd"
+        rec = RerunRecorder(RerunConfig(path=str(path), live=True, live_port=port))
+        rec.set_time(0, 0.0)
+        rec.text("run/state", "S_open")
+        rec.path("r/plan/tau_open", Points(R, [[0, 0, 0], [1, 0, 0]]))
+        rec.close()
+        assert "/run/state" in _columns(path)  # the file, as without --live
+        while "/r/plan/tau_open" not in _columns_so_far(received):
+            assert time.monotonic() < end, "the live stream did not arrive"
+            time.sleep(0.5)
+        assert _columns(received)["/run/state"]["TextLog:text"] == [["S_open"]]
+    finally:
+        server.terminate()
+        server.wait(timeout=10)

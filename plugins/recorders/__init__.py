@@ -96,12 +96,16 @@ class NullRecorder(Recorder):
 @dataclass(frozen=True)
 class RerunConfig:
     """``path``: the .rrd to write; an existing one is refused unless ``overwrite``.
-    ``jpeg_quality``: camera images are stored as JPEG of this quality (1-100)."""
+    ``jpeg_quality``: camera images are stored as JPEG of this quality (1-100).
+    ``live``: also stream to a Rerun viewer while the run goes on: the one listening on
+    127.0.0.1:``live_port``, spawned there if none is (the file is written either way)."""
 
     path: str = "biomill.rrd"
     application_id: str = "biomill"
     overwrite: bool = False
     jpeg_quality: Annotated[int, Ge(1), Le(100)] = 90
+    live: bool = False
+    live_port: Annotated[int, Ge(1), Le(65535)] = 9876
 
 
 PROPERTIES = "biomill"
@@ -210,7 +214,15 @@ class RerunRecorder(Recorder):
         self._named: set[str] = set()
         self._stream = rr.RecordingStream(config.application_id)
         try:
-            self._stream.save(str(self._partial), default_blueprint=default_blueprint())
+            if config.live:
+                _spawn_viewer(config.live_port)
+                self._stream.set_sinks(
+                    rr.FileSink(str(self._partial)),
+                    rr.GrpcSink(f"rerun+http://127.0.0.1:{config.live_port}/proxy"),
+                    default_blueprint=default_blueprint(),
+                )
+            else:
+                self._stream.save(str(self._partial), default_blueprint=default_blueprint())
         except Exception as exc:  # rerun raises its own types for an unwritable file
             self._lock.unlink(missing_ok=True)
             raise InputError(f"cannot write recording {str(path)!r}: {exc}") from None
@@ -345,6 +357,21 @@ def _json_default(o: Any) -> Any:
     if isinstance(o, np.ndarray):
         return o.tolist()
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def _spawn_viewer(port: int) -> None:
+    """A native viewer on ``port`` unless one listens there already (a second live run
+    streams into the same viewer). A viewer that cannot start costs the run nothing: the
+    stream to it is dropped, the file is still written."""
+    import socket
+
+    with socket.socket() as s:
+        s.settimeout(0.2)
+        if s.connect_ex(("127.0.0.1", port)) == 0:
+            return
+    from biomill_core.runs import rerun_executable
+
+    rr.spawn(port=port, connect=False, executable_path=rerun_executable())
 
 
 def _take_lock(lock: Path) -> Path:

@@ -185,7 +185,8 @@ class Evaluator(ABC):
 
     @abstractmethod
     def record_truth(self, rig: Rig, recorder: Recorder) -> None:
-        """Log what only the evaluator knows (under ``truth/``); called beside ``evaluate``."""
+        """Log what only the evaluator knows (under ``truth/``): called beside ``evaluate``
+        and whenever the controller stops milling to perceive (what remains of the shell)."""
 
 
 # ---------------------------------------------------------------- planning and perception

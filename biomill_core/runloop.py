@@ -228,6 +228,8 @@ def _run(c: Components, seed: int, max_steps: int, signals: _Signals) -> RunRepo
             rec.set_time(ctx.k, rig.now_s())
             log.drain()
             log.step(ctx)
+            if ctx.state is MillingState.PERC and isinstance(c.backend, Evaluator):
+                _truth(c.backend, rig, rec)  # what remains of the shell, as milling stops
         if not ctx.state.terminal:
             raise BiomillError(f"controller did not terminate within {max_steps} steps")
         if ctx.state is MillingState.ABORTED:
@@ -258,6 +260,14 @@ def _run(c: Components, seed: int, max_steps: int, signals: _Signals) -> RunRepo
         interrupted=signals.first,
         safe_state=safe_state,
     )
+
+
+def _truth(evaluator: Evaluator, rig: Rig, rec: Recorder) -> None:
+    """The evaluator's view in the recording; its failure must not end a run."""
+    try:
+        evaluator.record_truth(rig, rec)
+    except Exception as exc:
+        rec.text("run/recording", f"recording the truth failed: {exc}")
 
 
 def _now_iso() -> str:

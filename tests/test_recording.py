@@ -367,3 +367,38 @@ def test_a_live_run_streams_to_the_viewer_listening_and_still_writes_its_file(
     finally:
         server.terminate()
         server.wait(timeout=10)
+
+
+def test_the_mujoco_rig_reports_its_arm_and_buffers_without_changing_the_run() -> None:
+    from biomill_core.geometry import Points
+    from biomill_hardware.mujoco.backend import MujocoBackend, MujocoConfig
+
+    backend = MujocoBackend(MujocoConfig())
+    rigs = [backend.connect("egg", 5), backend.connect("egg", 5)]
+    try:
+        bodies = {b.name: b for b in rigs[0].geometry()}  # type: ignore[attr-defined]
+        assert {f"link{i}" for i in range(1, 8)} | {"drill"} <= set(bodies)
+        assert bodies["link3"].moving and not bodies["link0"].moving
+        assert not bodies["stand"].moving and len(bodies["drill"].mesh) > 100
+        for i, rig in enumerate(rigs):
+            tip = rig.arm.tip().xyz[0]
+            rig.spindle.set_running(True)
+            rig.arm.follow(Points(R, (tip + np.array([0.0, 3.0, 0.0]))[None]), 5.0)
+            if i == 0:  # only the first is traced, as a recorder does between steps
+                trace = rig.trace(-1.0, 0.02)  # type: ignore[attr-defined]
+                start = tip
+            rig.arm.follow(Points(R, tip[None]), 5.0)
+        # 50 Hz on the rig's clock; the tool where the encoders say; the links along with it
+        assert np.allclose(np.diff(trace.time_s), 0.02)
+        moved = trace.tool.matrices[:, :3, 3]
+        assert abs(moved[-1, 1] - start[1] - 3.0) < 0.02  # the servo's settle, a few um
+        assert trace.spindle.all() and set(trace.bodies) >= {"link7", "drill"}
+        drill = trace.bodies["drill"].matrices[:, :3, 3]
+        assert np.allclose(np.linalg.norm(drill - moved, axis=1), 130.0, atol=0.5)  # burr site
+        # reading the buffers drew nothing from the run's generator: the same run goes on
+        a, b = (rig.force_torque.read() for rig in rigs)
+        np.testing.assert_array_equal(a.force_n, b.force_n)
+        np.testing.assert_array_equal(rigs[0].arm.tip().xyz, rigs[1].arm.tip().xyz)
+    finally:
+        for rig in rigs:
+            rig.close()

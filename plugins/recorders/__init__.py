@@ -138,13 +138,26 @@ def _quaternions(matrices: np.ndarray) -> np.ndarray:
 
 
 def default_blueprint() -> rrb.Blueprint:
-    """What a person sees on opening a recording: the scene in {R} beside the stereo pair,
-    the time series (wrench, U_k, Gamma), the probe curves and the state log."""
+    """What a person sees on opening a recording: the scene in {R} and a close-up of the
+    workpiece beside the stereo pair, the time series (wrench, U_k, Gamma), the probe curves
+    and the state log. (Entity filters take ``/**`` only at the end: no ``probe_*``.)"""
+    workpiece = [  # the specimen's scale: the arm and the stand would frame a metre
+        "/r/mi/**",
+        "/r/plan/**",
+        "/r/executed/**",
+        "/r/perception/**",
+        "/truth/specimen/**",
+    ]
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(
-                # the truth (simulation) beside the estimates: /r is {R} at the root
-                rrb.Spatial3DView(origin="/r", contents=["/r/**", "/truth/**"], name="Scene {R}"),
+                rrb.Horizontal(
+                    # the truth (simulation) beside the estimates: /r is {R} at the root
+                    rrb.Spatial3DView(
+                        origin="/r", contents=["/r/**", "/truth/**"], name="Scene {R}"
+                    ),
+                    rrb.Spatial3DView(origin="/r", contents=workpiece, name="Workpiece {R}"),
+                ),
                 rrb.TextLogView(
                     origin="/", contents=["/controller/state", "/run/**"], name="State log"
                 ),
@@ -160,7 +173,12 @@ def default_blueprint() -> rrb.Blueprint:
                     rrb.TimeSeriesView(origin="/rig/torque_nmm", name="F/T torque (N mm)"),
                     rrb.TimeSeriesView(
                         origin="/controller",
-                        contents=["/controller/U_k", "/controller/sigma_*"],
+                        contents=[
+                            "/controller/U_k",
+                            "/controller/sigma_g",
+                            "/controller/sigma_d",
+                            "/controller/sigma_b",
+                        ],
                         name="U_k and its parts",
                     ),
                     rrb.TimeSeriesView(
@@ -171,7 +189,12 @@ def default_blueprint() -> rrb.Blueprint:
                 rrb.Tabs(
                     rrb.Spatial2DView(
                         origin="/perception",
-                        contents=["/perception/probe_*"],
+                        contents=[
+                            "+ /perception/**",  # every probe_i's curve
+                            "- /perception/gamma_i",
+                            "- /perception/surface_offset_mm",
+                            "- /perception/gamma_trans",
+                        ],
                         name="Probe force (N) vs displacement (mm)",
                     ),
                     rrb.TextDocumentView(origin="/run/outcome", name="Outcome"),

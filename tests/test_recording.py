@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
 from collections import defaultdict
@@ -347,6 +348,7 @@ def test_a_live_run_streams_to_the_viewer_listening_and_still_writes_its_file(
         [rerun_executable(), "--port", str(port), "--bind", "127.0.0.1", "--save", str(received)],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
+        start_new_session=True,  # the rerun script starts the viewer binary as its child
     )
     try:
         end = time.monotonic() + 30
@@ -365,8 +367,24 @@ def test_a_live_run_streams_to_the_viewer_listening_and_still_writes_its_file(
             time.sleep(0.5)
         assert _columns(received)["/run/state"]["TextLog:text"] == [["S_open"]]
     finally:
-        server.terminate()
+        os.killpg(server.pid, signal.SIGTERM)
         server.wait(timeout=10)
+
+
+def test_a_live_run_whose_viewer_never_answers_still_writes_its_file(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from biomill_core.runs import free_port
+    from biomill_plugins.recorders import RerunConfig, RerunRecorder
+
+    monkeypatch.setattr(recorders, "_spawn_viewer", lambda port: None)  # no display here
+    path = tmp_path / "live.rrd"
+    rec = RerunRecorder(RerunConfig(path=str(path), live=True, live_port=free_port()))
+    rec.set_time(0, 0.0)
+    rec.text("run/state", "S_open")
+    rec.close()
+    assert _columns(path)["/run/state"]["TextLog:text"] == [["S_open"]]
+    assert not (tmp_path / "live.rrd.lock").exists()
 
 
 def test_the_mujoco_rig_reports_its_arm_and_buffers_without_changing_the_run() -> None:

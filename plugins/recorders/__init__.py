@@ -366,7 +366,12 @@ class RerunRecorder(Recorder):
         self._stream.log(entity, rr.TextDocument(text, media_type="text/plain"))
 
     def close(self) -> None:
-        self._stream.flush()
+        try:
+            self._stream.flush()
+        except RuntimeError:
+            if not self.config.live:
+                raise
+            # the live viewer went away or never came: the file is what must not be lost
         self._stream.disconnect()
         try:
             os.replace(self._partial, self._path)

@@ -23,6 +23,7 @@ from biomill_core.values import (
     BodyGeometry,
     BoundaryEstimate,
     CalibrationResult,
+    CameraIntrinsics,
     Image,
     LabelledPointCloud,
     LabelMask,
@@ -402,6 +403,11 @@ class Recorder(Component, ABC):
 
     @abstractmethod
     def image(self, entity: str, image: Image) -> None: ...
+
+    @abstractmethod
+    def camera(self, entity: str, intrinsics: CameraIntrinsics, distance_mm: float) -> None:
+        """A pinhole camera at ``entity``'s frame (x right, y down, z forward): images logged
+        at or under it are drawn in 3D, ``distance_mm`` in front of it."""
 
     @abstractmethod
     def segmentation(self, entity: str, mask: LabelMask) -> None:

@@ -30,6 +30,7 @@ from biomill_core.values import (
     LabelMask,
     MillingPlan,
     RegistrationResult,
+    StereoCalibration,
     StereoPair,
     SurfaceMap,
     TaskConstraint,
@@ -56,17 +57,26 @@ def prior(rec: Recorder, anatomy: Anatomy, constraint: TaskConstraint) -> None:
     rec.path(f"{PRI}/contour", constraint.contour.points)
 
 
-def stereo(rec: Recorder, pair: StereoPair) -> None:
-    rec.image("mscs/left", pair.left)
-    rec.image("mscs/right", pair.right)
+LEFT = f"{MI}/left"  # the left camera: {Mi} itself
+RIGHT = f"{MI}/right"  # the right camera, placed by the lab's T_{CamR->Mi}
 
 
-def surface(rec: Recorder, surface: SurfaceMap[Any]) -> None:
+def stereo(rec: Recorder, pair: StereoPair, calibration: StereoCalibration) -> None:
+    rec.frame(RIGHT, calibration.right_from_left.inverse())
+    rec.image(LEFT, pair.left)
+    rec.image(RIGHT, pair.right)
+
+
+def surface(rec: Recorder, surface: SurfaceMap[Any], calibration: StereoCalibration) -> None:
     rec.points(f"{MI}/surface", surface.points)
+    # the images drawn in 3D at the specimen: the cameras' frusta reach the surface
+    distance = float(np.median(surface.points.xyz[:, 2])) if len(surface) else 100.0
+    rec.camera(LEFT, calibration.left, distance)
+    rec.camera(RIGHT, calibration.right, distance)
 
 
 def segmentation(rec: Recorder, mask: LabelMask, labelled: LabelledPointCloud[Any]) -> None:
-    rec.segmentation("mscs/left/segmentation", mask)
+    rec.segmentation(f"{LEFT}/segmentation", mask)
     rec.points(f"{MI}/labelled", labelled.surface.points, labelled.labels.tolist())
 
 

@@ -192,9 +192,9 @@ def _run(c: Components, seed: int, max_steps: int, signals: _Signals) -> RunRepo
         rig.arm.follow(home, RETURN_SPEED_MM_S)
         stereo = rig.camera.calibration()
         log.drain()
-        recording.stereo(rec, pair)
+        recording.stereo(rec, pair, stereo)
         surface = c.reconstructor.reconstruct(pair, stereo)
-        recording.surface(rec, surface)
+        recording.surface(rec, surface, stereo)
 
         stage = "segmentation"
         mask = c.segmenter.segment(pair.left, anatomy.scheme)

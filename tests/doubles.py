@@ -439,6 +439,9 @@ class ListRecorder(Recorder):
     def image(self, entity: str, image: Image) -> None:
         ListRecorder.log.append(("image", entity))
 
+    def camera(self, entity: str, intrinsics: CameraIntrinsics, distance_mm: float) -> None:
+        ListRecorder.log.append(("camera", entity))
+
     def segmentation(self, entity: str, mask: LabelMask) -> None:
         ListRecorder.log.append(("segmentation", entity))
 

@@ -139,9 +139,9 @@ def test_a_recorded_run_holds_the_scene_the_signals_and_its_description(tmp_path
         "/r/mi/pri/contour": "LineStrips3D:strips",
         "/r/mi/surface": "Points3D:positions",  # the reconstruction
         "/r/mi/labelled": "Points3D:class_ids",
-        "/mscs/left": "EncodedImage:blob",  # compressed
-        "/mscs/right": "EncodedImage:blob",
-        "/mscs/left/segmentation": "SegmentationImage:buffer",
+        "/r/mi/left": "EncodedImage:blob",  # compressed, drawn in 3D by its camera
+        "/r/mi/right": "EncodedImage:blob",
+        "/r/mi/left/segmentation": "SegmentationImage:buffer",
         "/": "AnnotationContext:context",
         "/r/plan/tau_open": "LineStrips3D:strips",
         "/r/executed/0000": "LineStrips3D:strips",
@@ -195,7 +195,9 @@ def test_a_recorded_run_holds_the_scene_the_signals_and_its_description(tmp_path
             origin = batch.column("ViewBlueprint:space_origin").to_pylist()[-1][0]
             views.append((kind, origin))
     assert ("3D", "/r") in views, views
-    assert ("2D", "/mscs/left") in views and ("2D", "/mscs/right") in views
+    assert ("2D", "/r/mi/left") in views and ("2D", "/r/mi/right") in views
+    assert "Pinhole:image_from_camera" in cols["/r/mi/left"]  # the lab's intrinsics
+    assert "Transform3D:translation" in cols["/r/mi/right"]  # the lab's T_{CamR->Mi}
     assert ("TimeSeries", "/rig/force_n") in views
     assert ("TextLog", "/") in views
 

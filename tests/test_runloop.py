@@ -40,8 +40,8 @@ def test_stages_run_in_order_and_all_report() -> None:
         "r/mi/pri/contour",
         "r/mi/pri",  # T_{Pri->Mi}, from the registration
         "r/mi",  # T_{Mi->R}, from the calibration
-        "mscs/left",
-        "mscs/left/segmentation",
+        "r/mi/left",  # the stereo pair under its cameras
+        "r/mi/left/segmentation",
         "r/mi/surface",
         "r/mi/labelled",
         "registration/fitness",

@@ -21,7 +21,14 @@ from biomill_core.errors import InputError
 from biomill_core.geometry import Points, Transform
 from biomill_core.hookspecs import hookimpl
 from biomill_core.interfaces import Recorder
-from biomill_core.values import Image, LabelMask, LabelScheme, PoseTrack, TriangleMesh
+from biomill_core.values import (
+    CameraIntrinsics,
+    Image,
+    LabelMask,
+    LabelScheme,
+    PoseTrack,
+    TriangleMesh,
+)
 
 
 class NullRecorder(Recorder):
@@ -78,6 +85,9 @@ class NullRecorder(Recorder):
         pass
 
     def image(self, entity: str, image: Image) -> None:
+        pass
+
+    def camera(self, entity: str, intrinsics: CameraIntrinsics, distance_mm: float) -> None:
         pass
 
     def segmentation(self, entity: str, mask: LabelMask) -> None:
@@ -165,8 +175,8 @@ def default_blueprint() -> rrb.Blueprint:
             ),
             rrb.Vertical(
                 rrb.Horizontal(
-                    rrb.Spatial2DView(origin="/mscs/left", name="Left camera"),
-                    rrb.Spatial2DView(origin="/mscs/right", name="Right camera"),
+                    rrb.Spatial2DView(origin="/r/mi/left", name="Left camera"),
+                    rrb.Spatial2DView(origin="/r/mi/right", name="Right camera"),
                 ),
                 rrb.Tabs(
                     rrb.TimeSeriesView(origin="/rig/force_n", name="F/T force (N, {Tool})"),
@@ -352,6 +362,20 @@ class RerunRecorder(Recorder):
     def image(self, entity: str, image: Image) -> None:
         # JPEG: the raw 1280x960 pair was 62 % of a demo recording
         self._stream.log(entity, rr.Image(image.pixels).compress(self.config.jpeg_quality))
+
+    def camera(self, entity: str, intrinsics: CameraIntrinsics, distance_mm: float) -> None:
+        k = intrinsics.k
+        self._stream.log(
+            entity,
+            rr.Pinhole(
+                focal_length=[float(k[0, 0]), float(k[1, 1])],
+                principal_point=[float(k[0, 2]), float(k[1, 2])],
+                width=intrinsics.width,
+                height=intrinsics.height,
+                camera_xyz=rr.ViewCoordinates.RDF,  # OpenCV's optical frame, as {Mi}
+                image_plane_distance=float(distance_mm),
+            ),
+        )
 
     def segmentation(self, entity: str, mask: LabelMask) -> None:
         small = len(mask.scheme) <= 256  # one byte a pixel where the classes allow it

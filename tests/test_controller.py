@@ -638,3 +638,99 @@ def test_the_through_clearing_pass_goes_deeper_only_where_a_drop_showed_through(
     assert len(seen) == 2  # one guided pass where not through, then the through points'
     np.testing.assert_allclose(ctx.depth_mm[:8], 0.215, atol=1e-12)
     np.testing.assert_allclose(ctx.depth_mm[8:], 0.21, atol=1e-12)
+
+
+def test_a_segment_with_a_thrust_through_point_refines_in_the_through_step() -> None:
+    # Unit: the path point. Point 3 (segment 0) is through by its thrust: segment 0's other
+    # points go through_step_mm deeper, the other segments Delta d_r; point 3 stays.
+    cfg = StateAdaptiveConfig(
+        n_probes=4, refine_step_mm=0.01, through_step_mm=0.004, hanning_points=3
+    )
+    ctl = StateAdaptive(cfg)
+    ctx = ctl.start(_plan())
+    probes = probe_indices(N, 4)
+    ctx.gamma_by_index = {i: 0.0 for i in probes}
+    ctx.depth_mm = np.full(N, 0.2)
+    ctx.through_points = np.arange(N) == 3
+    ctl._begin_refinement(ctx)
+    target = ctx.refinement_target_mm
+    assert target is not None
+    seg0 = segment_of(N, probes, closed=True) == 0
+    assert seg0[3]
+    assert target[3] == pytest.approx(0.2)
+    others = seg0 & (np.arange(N) != 3)
+
+    def inner(m: np.ndarray) -> np.ndarray:  # clear of the smoothing at the class's edges
+        out: np.ndarray = m & np.roll(m, 1) & np.roll(m, -1)
+        return out
+
+    assert inner(others).sum() >= 8 and inner(~seg0).sum() >= 30
+    np.testing.assert_allclose(target[inner(others)], 0.204, atol=1e-12)
+    np.testing.assert_allclose(target[inner(~seg0)], 0.21, atol=1e-12)
+
+
+def test_the_thrust_guided_clearing_goes_in_the_through_step() -> None:
+    plan = _plan()
+    rig = ShellRig(plan.surface_path.points.xyz, np.full(N, 0.34))
+    cfg = StateAdaptiveConfig(
+        n_probes=4,
+        through_thrust_ratio=0.9,
+        refine_step_mm=0.01,
+        through_step_mm=0.005,
+        clearing_pass_mm=0.02,
+        through_clearing_mm=0.0,
+    )
+    ctl = StateAdaptive(cfg)
+    ctx = ctl.start(plan)
+    ctx.depth_mm = np.full(N, 0.2)
+    ctx.through_points = np.arange(N) < 8
+    ctx.thrust_n = np.full(N, 2.0)
+    seen = _record_follows(rig)
+    ctl._clear(ctx, rig)
+    assert len(seen) == 4  # 0.02 mm in passes of 0.005
+    np.testing.assert_allclose(ctx.depth_mm[:8], 0.2)
+    np.testing.assert_allclose(ctx.depth_mm[8:], 0.22, atol=1e-12)
+
+
+@pytest.mark.parametrize("follows", [True, False])
+def test_at_thrust_through_points_the_lag_follows_the_last_yield(follows: bool) -> None:
+    # Segment 0 is penetrated by Gamma; points 0-3 of it are also through by their thrust.
+    # With through_lag_follows_yield their lag takes this pass's yield (0.006); the rest of
+    # the segment keeps its held lag (0.02). Without, all of segment 0 is held.
+    plan = _plan()
+    rig = YieldingRig(plan.surface_path.points.xyz, np.full(N, 0.34), np.full(N, 0.006))
+    cfg = StateAdaptiveConfig(
+        n_probes=4,
+        spark_out_passes=0,
+        lag_smoothing_points=1,
+        through_lag_follows_yield=follows,
+    )
+    ctl = StateAdaptive(cfg)
+    ctx, pen = _first_segment_through(ctl, plan)
+    thrust_through = pen & (np.arange(N) < 4)
+    assert thrust_through.sum() == 4
+    ctx.through_points = thrust_through.copy()
+    ctl._begin_refinement(ctx)
+    ctl._refine(ctx, rig)
+    assert ctx.lag_mm is not None
+    np.testing.assert_allclose(ctx.lag_mm[thrust_through], 0.006 if follows else 0.02)
+    np.testing.assert_allclose(ctx.lag_mm[pen & ~thrust_through], 0.02)
+    np.testing.assert_allclose(ctx.lag_mm[~pen], 0.006, atol=1e-9)
+
+
+def test_the_final_probe_presses_every_location_once_with_the_spindle_off() -> None:
+    from doubles import ListRecorder
+
+    plan = _plan()
+    rig = ShellRig(plan.surface_path.points.xyz, np.full(N, 0.34))
+    cfg = StateAdaptiveConfig(n_probes=4, probe_depth_mm=0.03, probe_step_mm=0.002)
+    ctl = StateAdaptive(cfg)
+    ctx = ctl.start(plan)
+    # every location penetrated: the perception would probe none of them again
+    ctx.gamma_by_index = {i: 0.9 for i in probe_indices(N, 4)}
+    rig.spindle.set_running(True)
+    ListRecorder.log.clear()
+    ctl._final_probe(ctx, rig, ListRecorder(NoConfig()))
+    assert not rig.spindle.running
+    probed = sorted(e for k, e in ListRecorder.log if k == "curve" and "probe_" in e)
+    assert probed == sorted(f"perception/probe_{i}" for i in probe_indices(N, 4))

@@ -63,6 +63,7 @@ from biomill_core.values import (
     DepthProfile,
     MillingPlan,
     MillingSample,
+    ProbeResponse,
     Uncertainty,
     UncertaintyWeights,
     Wrench,
@@ -148,6 +149,11 @@ class StateAdaptiveConfig:
     # that executed its depth (the paper's clamp); not held: no lag there, which left hard
     # spots' bridges. scripts/calibrate_controller.py, seeds 3000-3003 (docs/method.md)
     hold_penetrated_lag: bool = True
+    # At a point through by its own thrust, the lag follows the last pass's yield instead: the
+    # held intact lag exceeds the tool's deflection under the thrust that is left, and every
+    # re-milling pass at the clamped depth went deeper by the difference (14 um on one mouse
+    # pass, docs/method.md, tenth round).
+    through_lag_follows_yield: bool = False
     # Our extension: a path point whose axial thrust in a refinement pass falls below this
     # share of its highest thrust in the passes before is judged through and clamped like a
     # penetrated segment (0: off, the paper's per-segment clamp). A probe's
@@ -160,6 +166,13 @@ class StateAdaptiveConfig:
     # drop showed through (the drop comes with the ball partly through: 5-21 um bridges).
     # scripts' rule on eggs 3000-3003 (docs/method.md, ninth round): 0.01 gave 4 of 4
     through_clearing_mm: Annotated[float, Ge(0.0), Le(0.05)] = 0.01
+    # With it: the step in a segment where a point's thrust has shown it through, and in the
+    # thrust-guided clearing. Its floor lies within tens of um of the through point's, and a
+    # step of Delta d_r overcut 10-16 um at the pass that broke through (a fifth to a third of
+    # the mouse path's points, docs/method.md, tenth round); the mouse dura allows 15.
+    through_step_mm: Annotated[float, Gt(0.0), Le(0.05)] = 0.01
+    # Our extension: after the clearing, probe every location once more (_final_probe).
+    final_probe: bool = False
 
     def __post_init__(self) -> None:
         if self.n_probes < 2:
@@ -267,11 +280,12 @@ def refinement_target(
     start: FloatArray,
     gamma_by_point: FloatArray,
     gamma_th: float,
-    step_mm: float,
+    step_mm: FloatArray | float,
     window: int,
     closed: bool,
 ) -> FloatArray:
-    """eq. refinement_update, Hanning-smoothed; penetrated points keep their executed depth."""
+    """eq. refinement_update, Hanning-smoothed; penetrated points keep their executed depth.
+    ``step_mm`` is Delta d_r, or one per point."""
     penetrated = gamma_by_point >= gamma_th
     raw = np.where(penetrated, start, start + step_mm)
     w = np.hanning(window + 2)[1:-1]
@@ -555,6 +569,8 @@ class StateAdaptive(MillingController):
         ctx.uncertainty = u
         if g2(ctx.boundary.gamma_trans, u.u_k, c.gamma_th, c.u_term):
             self._clear(ctx, rig)
+            if c.final_probe:
+                self._final_probe(ctx, rig, rec)
             ctx.enter(MillingState.TERM)
             return
         if ctx.refinement_iterations >= c.max_refinements:
@@ -588,27 +604,7 @@ class StateAdaptive(MillingController):
         for i in probe_indices(len(path), c.n_probes):
             if ctx.gamma_by_index.get(i, 0.0) >= c.gamma_th:
                 continue  # penetrated earlier: keep its Gamma_i, do not probe again
-            # The probe point sits on the remaining structure: the milled depth there is 0.
-            at = probe_point(
-                quad,
-                path.points.xyz[i],
-                quad.normal(path.points.xyz[i][None])[0],
-                float(plan.thickness.depths_mm[i]),
-                centroid,
-                c.probe_inset_mm,
-            )
-            normal = Directions(R, quad.normal(at))
-            before = previous.get(i)
-            if before is not None:
-                # The probe point lies clear of the groove, so its surface has not moved since
-                # the last contact there: approach it from just above that contact.
-                nominal, offset = before.location, c.reprobe_offset_mm
-            else:
-                nominal, offset = Points(R, at), c.approach_offset_mm
-            contact = approach(rig, nominal, normal, offset, plan.burr_radius_mm, c.contact)
-            resp = probe(rig, contact, normal, c.probe_depth_mm, i, c.probing)
-            rec.curve(f"perception/probe_{i}", resp.displacement_mm.tolist(), resp.force_n.tolist())
-            fresh.append(resp)
+            fresh.append(self._probe_at(ctx, rig, rec, i, quad, centroid, previous.get(i)))
         ctx.probes.extend(fresh)
         if c.surface_correction and ctx.surface_offset_mm is None:
             # The first perception touches every location while its surface is intact.
@@ -622,6 +618,53 @@ class StateAdaptive(MillingController):
                 c.surface_slope_weight,
             )
             self._keep_surface_offsets(ctx, off, rec)
+
+    def _probe_at(
+        self,
+        ctx: ControlContext,
+        rig: Rig,
+        rec: Recorder,
+        i: int,
+        quad: WindowQuadric,
+        centroid: FloatArray,
+        before: ProbeResponse | None,
+    ) -> ProbeResponse:
+        """One probe at location ``i`` (d_m from contact, spindle off)."""
+        c, plan = self.config, ctx.plan
+        path = plan.surface_path
+        # The probe point sits on the remaining structure: the milled depth there is 0.
+        at = probe_point(
+            quad,
+            path.points.xyz[i],
+            quad.normal(path.points.xyz[i][None])[0],
+            float(plan.thickness.depths_mm[i]),
+            centroid,
+            c.probe_inset_mm,
+        )
+        normal = Directions(R, quad.normal(at))
+        if before is not None:
+            # The probe point lies clear of the groove, so its surface has not moved since
+            # the last contact there: approach it from just above that contact.
+            nominal, offset = before.location, c.reprobe_offset_mm
+        else:
+            nominal, offset = Points(R, at), c.approach_offset_mm
+        contact = approach(rig, nominal, normal, offset, plan.burr_radius_mm, c.contact)
+        resp = probe(rig, contact, normal, c.probe_depth_mm, i, c.probing)
+        rec.curve(f"perception/probe_{i}", resp.displacement_mm.tolist(), resp.force_n.tolist())
+        return resp
+
+    def _final_probe(self, ctx: ControlContext, rig: Rig, rec: Recorder) -> None:
+        """S_term's exit check (``final_probe``): every location probed once more at the
+        perception's load, penetrated ones too, as a surgeon presses the flap to see it loose;
+        the load breaks what thin ligament the clearing left."""
+        path = ctx.plan.surface_path
+        slope_weight = self.config.surface_slope_weight
+        quad = WindowQuadric.fit(path.points.xyz, path.normals.uvw, slope_weight)
+        centroid = path.points.xyz.mean(axis=0)
+        previous = {p.path_index: p for p in ctx.probes}
+        rig.spindle.set_running(False)
+        for i in probe_indices(len(path), self.config.n_probes):
+            self._probe_at(ctx, rig, rec, i, quad, centroid, previous.get(i))
 
     def _penetrated(self, ctx: ControlContext) -> NDArray[np.bool_]:
         """Path points judged through: in a penetrated segment, or by their own thrust."""
@@ -637,6 +680,16 @@ class StateAdaptive(MillingController):
         seg = segment_of(len(path), probes, path.closed)
         return np.array([ctx.gamma_by_index[probes[s]] for s in seg])
 
+    def _step(self, ctx: ControlContext) -> FloatArray | float:
+        """Delta d_r, or ``through_step_mm`` in the segments with a point through by its thrust."""
+        c = self.config
+        if ctx.through_points is None or not ctx.through_points.any() or not ctx.gamma_by_index:
+            return c.refine_step_mm
+        path = ctx.plan.surface_path
+        seg = segment_of(len(path), sorted(ctx.gamma_by_index), path.closed)
+        near = np.isin(seg, np.unique(seg[ctx.through_points]))
+        return np.where(near, c.through_step_mm, c.refine_step_mm)
+
     def _begin_refinement(self, ctx: ControlContext) -> None:
         c, plan = self.config, ctx.plan
         path = plan.surface_path
@@ -645,7 +698,7 @@ class StateAdaptive(MillingController):
             gamma_point = np.where(ctx.through_points, 1.0, gamma_point)
         start = ctx.depth_mm.copy()
         target = refinement_target(
-            start, gamma_point, c.gamma_th, c.refine_step_mm, c.hanning_points, path.closed
+            start, gamma_point, c.gamma_th, self._step(ctx), c.hanning_points, path.closed
         )
         limit = plan.thickness.depths_mm + c.max_over_prior_mm
         # The limit holds below the measured surface and below the planned one alike.
@@ -700,9 +753,9 @@ class StateAdaptive(MillingController):
         cap = np.maximum(cap, ctx.depth_mm)
         rig.spindle.set_running(True)
         if c.through_thrust_ratio > 0.0:
-            for _ in range(int(np.ceil(c.clearing_pass_mm / c.refine_step_mm - 1e-9))):
+            for _ in range(int(np.ceil(c.clearing_pass_mm / c.through_step_mm - 1e-9))):
                 through = ctx.through_points
-                step = np.minimum(ctx.depth_mm + c.refine_step_mm, cap)
+                step = np.minimum(ctx.depth_mm + c.through_step_mm, cap)
                 target = step if through is None else np.where(through, ctx.depth_mm, step)
                 if np.all(target <= ctx.depth_mm + 1e-9):
                     break
@@ -785,7 +838,10 @@ class StateAdaptive(MillingController):
         closed = ctx.plan.surface_path.closed
         lag = convolve1d(raw, w / w.sum(), mode="wrap" if closed else "nearest")
         if c.hold_penetrated_lag and ctx.gamma_by_index and ctx.lag_mm is not None:
-            lag = np.where(self._penetrated(ctx), ctx.lag_mm, lag)
+            held = self._penetrated(ctx)
+            if c.through_lag_follows_yield and ctx.through_points is not None:
+                held = held & ~ctx.through_points
+            lag = np.where(held, ctx.lag_mm, lag)
         ctx.lag_mm = lag
 
     def _mill(

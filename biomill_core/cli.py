@@ -458,6 +458,15 @@ def bench_sim(as_json: bool) -> None:
     _show(run_bench(), as_json)
 
 
+@bench.command("trajectory")
+@click.option("--json", "as_json", is_flag=True, help="Print JSON.")
+def bench_trajectory(as_json: bool) -> None:
+    """Planning time: a 3 mm circle with 4 layers and a 4 mm square, both planners."""
+    from biomill_plugins.trajectory.bench import bench_trajectory as run_bench
+
+    _show(run_bench(), as_json)
+
+
 @cli.group()
 def sim() -> None:
     """The simulated world."""

@@ -164,3 +164,16 @@ def test_an_obstacle_at_the_elbow_is_avoided_in_the_null_space() -> None:
     report = nlp.last_report
     assert report is not None and report.collision_rows > 0
     assert report.min_clearance_mm >= FAST.collision_margin_mm - 1e-3
+
+
+def test_joint_acceleration_ratio_is_the_central_difference_over_the_limit() -> None:
+    from biomill_plugins.trajectory.kinematics import ACCELERATION_LIMIT
+    from biomill_plugins.trajectory.nlp import joint_acceleration_ratio
+
+    t = np.full(4, 0.5)
+    q = np.zeros((5, 8))
+    q[:, 1] = 0.5 * 3.0 * (np.arange(5) * 0.5) ** 2  # joint 2 at a constant 3 rad/s^2
+    ratio = joint_acceleration_ratio(q, t)
+    assert ratio.shape == (8, 3)
+    assert np.allclose(ratio[1], 3.0 / ACCELERATION_LIMIT[1])
+    assert np.allclose(np.delete(ratio, 1, axis=0), 0.0)

@@ -291,12 +291,26 @@ class CasadiNlp(TrajectoryOptimiser):
         pairs = self._screen(world, q0)
         cuts = self._linearise(world, q0, pairs, only_violated=False)
         q_sol, t_sol = q0, t_lo.copy()
+        start_ratio = joint_acceleration_ratio(q0, t_lo)
+        acc_rows = {int(v) + 1 for v in np.flatnonzero(start_ratio.max(axis=0) > 0.5)}
         iterations, status, rounds = 0, "", 0
         for rounds in range(1, c.sqp_rounds + 1):
             rows = [(s, g, b) for s, _, g, b in cuts]
             try:
                 q_sol, t_sol, it, status = self._solve(
-                    q_sol, t_sol, target, shift, nrm, t_s, l_s, layer_of, t_lo, t_hi, rows, kin
+                    q_sol,
+                    t_sol,
+                    target,
+                    shift,
+                    nrm,
+                    t_s,
+                    l_s,
+                    layer_of,
+                    t_lo,
+                    t_hi,
+                    rows,
+                    kin,
+                    frozenset(acc_rows),
                 )
             except InputError:
                 # name the collision that made the program infeasible, if there was one
@@ -307,12 +321,22 @@ class CasadiNlp(TrajectoryOptimiser):
                 raise
             iterations += it
             violated = self._linearise(world, q_sol, pairs, only_violated=True)
-            if not violated:
+            ratio = joint_acceleration_ratio(q_sol, t_sol)
+            near = set(np.flatnonzero(ratio.max(axis=0) > 0.5) + 1) - acc_rows
+            if not violated and float(ratio.max(initial=0.0)) <= 1.0 + 1e-6:
                 break
             if rounds == c.sqp_rounds:
-                s_bad, clear, _, _ = min(violated, key=lambda v: v[1].distance_mm)
-                self._refuse(clear, s_bad, layer_of, knot_of)
+                if violated:
+                    s_bad, clear, _, _ = min(violated, key=lambda v: v[1].distance_mm)
+                    self._refuse(clear, s_bad, layer_of, knot_of)
+                jj, ss = (int(v) for v in np.unravel_index(int(np.argmax(ratio)), ratio.shape))
+                raise InputError(
+                    f"joint acceleration limit: joint {jj + 1} at sample {ss + 1} needs "
+                    f"{ratio[jj, ss]:.2f} x its limit {ACCELERATION_LIMIT[jj]} rad/s^2 "
+                    f"after {rounds} rounds"
+                )
             cuts.extend(violated)
+            acc_rows |= {int(v) for v in near}
         p_cmd = np.array([kin.burr_pose(q)[0] * 1000.0 for q in q_sol])
 
         # Dense output: the open-loop layers through every contour point (PCHIP, so the
@@ -452,6 +476,7 @@ class CasadiNlp(TrajectoryOptimiser):
         t_hi: FloatArray,
         cuts: list[tuple[int, FloatArray, float]],
         kin: Kinematics,
+        acc_rows: frozenset[int] = frozenset(),
     ) -> tuple[FloatArray, FloatArray, int, str]:
         """One SQP round: the burr-centre corrections dc_s (mm), null-space steps z_s and
         durations T_s, with the joints q_s = q_lin,s + P_s dc_s + N_s z_s linear about
@@ -522,11 +547,15 @@ class CasadiNlp(TrajectoryOptimiser):
         lbg.append(np.full(s_count - 1, -np.inf))
         ubg.append(np.zeros(s_count - 1))
         vel = dqs / tt
-        acc = (vel[:, 1:] - vel[:, :-1]) / ca.repmat(0.5 * (t_var[1:] + t_var[:-1]).T, nq, 1)
-        amax = ca.DM(np.repeat(ACCELERATION_LIMIT[:, None], s_count - 2, 1))
-        g.append(ca.vec(acc / amax))
-        lbg.append(np.full(nq * (s_count - 2), -1.0))
-        ubg.append(np.full(nq * (s_count - 2), 1.0))
+        # acceleration rows only where the last solution came within half the limit (an
+        # active set, widened in the SQP rounds): at milling feeds nearly none do
+        if acc_rows:
+            r = np.array(sorted(acc_rows), dtype=np.int64)  # interior sample indices
+            acc = (vel[:, r] - vel[:, r - 1]) / ca.repmat(0.5 * (t_var[r] + t_var[r - 1]).T, nq, 1)
+            amax = ca.DM(np.repeat(ACCELERATION_LIMIT[:, None], len(r), 1))
+            g.append(ca.vec(acc / amax))
+            lbg.append(np.full(nq * len(r), -1.0))
+            ubg.append(np.full(nq * len(r), 1.0))
         for s, grad, bound in cuts:
             g.append(ca.dot(ca.DM(grad), q_expr[:, s]))
             lbg.append(np.array([bound]))
@@ -666,6 +695,7 @@ class CasadiNlp(TrajectoryOptimiser):
                     )
 
 
+SURFACE_MESH_MM = 0.2
 SURFACE_SCREEN_MM = 5.0
 """Arm geoms farther than this from the specimen's surface at every screened sample are not
 checked against it (the burr moves < 1 mm between screened samples)."""
@@ -680,8 +710,26 @@ def _near_path(
 
     pts = mi_to_r.apply(surface.points).xyz
     dist, _ = cKDTree(path_r).query(pts)
-    near: FloatArray = pts[dist <= 3.0 + c.burr_radius_mm]
+    pts = pts[dist <= 3.0 + c.burr_radius_mm]
+    # one point (the mean) per 0.2 mm cell: a smooth surface meshed at 0.2 mm departs from
+    # itself by h^2 / 8R ~ 0.2 um at R = 21 mm, far below the neck's ~0.2 mm clearance
+    cell = np.floor(pts[:, :2] / SURFACE_MESH_MM).astype(np.int64)
+    _, inverse, counts = np.unique(cell, axis=0, return_inverse=True, return_counts=True)
+    sums = np.zeros((len(counts), 3))
+    np.add.at(sums, inverse.reshape(-1), pts)
+    near: FloatArray = sums / counts[:, None]
     return near
+
+
+def joint_acceleration_ratio(q: FloatArray, t: FloatArray) -> FloatArray:
+    """|qdd| / qdd_max (nq, S - 2) at the interior samples of joints ``q`` (S, nq) with
+    segment durations ``t`` (S - 1): central differences of the segment velocities."""
+    if len(q) < 3:
+        return np.zeros((q.shape[1], 0))
+    vel = np.diff(q, axis=0) / t[:, None]
+    acc = np.diff(vel, axis=0) / (0.5 * (t[1:] + t[:-1]))[:, None]
+    out: FloatArray = np.abs(acc).T / ACCELERATION_LIMIT[:, None]
+    return out
 
 
 def seg_len(points: FloatArray) -> FloatArray:

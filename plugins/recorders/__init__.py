@@ -151,12 +151,14 @@ def default_blueprint() -> rrb.Blueprint:
     """What a person sees on opening a recording: the scene in {R} and a close-up of the
     workpiece beside the stereo pair, the time series (wrench, U_k, Gamma), the probe curves
     and the state log. (Entity filters take ``/**`` only at the end: no ``probe_*``.)"""
-    workpiece = [  # the specimen's scale: the arm and the stand would frame a metre
-        "/r/mi/**",
-        "/r/plan/**",
-        "/r/executed/**",
-        "/r/perception/**",
-        "/truth/specimen/**",
+    workpiece = [  # the specimen's scale: the arm, the stand, the cameras would frame a metre
+        "+ /r/mi/**",
+        "- /r/mi/left/**",
+        "- /r/mi/right/**",
+        "+ /r/plan/**",
+        "+ /r/executed/**",
+        "+ /r/perception/**",
+        "+ /truth/specimen/**",
     ]
     return rrb.Blueprint(
         rrb.Horizontal(

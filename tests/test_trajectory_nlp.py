@@ -72,7 +72,7 @@ def test_plan_follows_the_layers_and_keeps_the_limits() -> None:
     nlp = CasadiNlp(FAST)
     plan = nlp.plan(*inputs)
     assert isinstance(plan, OptimisedPlan) and plan.tau_feed_mm_s is not None
-    assert nlp.last_report is not None and nlp.last_report.status.startswith("Solve")
+    assert plan.report is not None and plan.report.status.startswith("Solve")
     assert np.all(plan.tau_feed_mm_s <= FAST.feed_max_mm_s + 1e-6)
     # without compensation the knots sit on the open-loop layers (same Sec. IV-E layers)
     raw = CasadiNlp(CasadiNlpConfig(layers=2, knot_spacing_mm=0.3, compensate=False))
@@ -161,7 +161,8 @@ def test_an_obstacle_at_the_elbow_is_avoided_in_the_null_space() -> None:
     nlp = CasadiNlp(FAST, extra_obstacles=(box,))
     plan = nlp.plan(*_inputs(WORKSPACE_CENTRE_R_MM))
     assert len(plan.tau_open) > 100
-    report = nlp.last_report
+    assert isinstance(plan, OptimisedPlan)
+    report = plan.report
     assert report is not None and report.collision_rows > 0
     assert report.min_clearance_mm >= FAST.collision_margin_mm - 1e-3
 

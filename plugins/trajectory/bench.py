@@ -23,7 +23,7 @@ from biomill_core.geometry import Directions, Points, Transform
 from biomill_core.interfaces import TrajectoryOptimiser
 from biomill_core.values import DepthProfile, MillingPath, SurfaceMap, TaskConstraint
 from biomill_hardware.mujoco.scene import WORKSPACE_CENTRE_R_MM
-from biomill_plugins.trajectory.nlp import CasadiNlp, CasadiNlpConfig
+from biomill_plugins.trajectory.nlp import CasadiNlp, CasadiNlpConfig, NlpReport
 from biomill_plugins.trajectory.open_loop import OpenLoopConfig, OpenLoopSpline
 
 CAP_RADIUS_MM = 21.0
@@ -80,18 +80,30 @@ def cap_inputs(
     return constraint, Transform(Pri, Mi, np.eye(4)), surface, Transform(Mi, R, m)
 
 
-def _time(planner: TrajectoryOptimiser, inputs: Any, repeats: int) -> dict[str, float]:
+def _time(planner: TrajectoryOptimiser, inputs: Any, repeats: int) -> dict[str, Any]:
     walls, cpus = [], []
+    plan = None
     for _ in range(repeats):
         w, c = time.perf_counter(), time.process_time()
-        planner.plan(*inputs)
+        plan = planner.plan(*inputs)
         walls.append(time.perf_counter() - w)
         cpus.append(time.process_time() - c)
-    return {
+    out: dict[str, Any] = {
         "first_s": round(walls[0], 3),
         "wall_s": round(min(walls), 3),
         "cpu_s": round(min(cpus), 3),
     }
+    rep = getattr(plan, "report", None)
+    if isinstance(rep, NlpReport):
+        out.update(
+            knots=rep.knots,
+            variables=rep.variables,
+            ipopt_iterations=rep.iterations,
+            sqp_rounds=rep.rounds,
+            status=rep.status,
+            planned_milling_s=round(rep.milling_s, 1),
+        )
+    return out
 
 
 def bench_trajectory(repeats: int = 3) -> dict[str, Any]:
@@ -99,19 +111,8 @@ def bench_trajectory(repeats: int = 3) -> dict[str, Any]:
     out: dict[str, Any] = {"target_s": 2.0}
     for name, (shape, size, layers) in cases.items():
         inputs = cap_inputs(shape_xy(shape, size))
-        nlp = CasadiNlp(CasadiNlpConfig(layers=layers))
-        row: dict[str, Any] = {
+        out[name] = {
             "open_loop_spline": _time(OpenLoopSpline(OpenLoopConfig(layers=layers)), inputs, 1),
-            "casadi_nlp": _time(nlp, inputs, repeats),
+            "casadi_nlp": _time(CasadiNlp(CasadiNlpConfig(layers=layers)), inputs, repeats),
         }
-        rep = nlp.last_report
-        if rep is not None:
-            row["casadi_nlp"].update(
-                knots=rep.knots,
-                variables=rep.variables,
-                ipopt_iterations=rep.iterations,
-                status=rep.status,
-                planned_milling_s=round(rep.milling_s, 1),
-            )
-        out[name] = row
     return out

@@ -96,24 +96,6 @@ class CasadiNlpConfig:
 
 
 @dataclass(frozen=True)
-class OptimisedPlan(MillingPlan):
-    """A ``MillingPlan`` with its planned feed: ``tau_feed_mm_s`` (S,) at every sample of
-    ``tau_open`` (the feed of the segment it lies on). A controller that knows only
-    ``MillingPlan`` follows ``tau_open`` at its own feed; the accuracy experiment follows
-    the planned feeds."""
-
-    tau_feed_mm_s: FloatArray | None = None
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        if self.tau_feed_mm_s is not None:
-            feed = frozen(self.tau_feed_mm_s, shape=(len(self.tau_open),), what="tau_feed_mm_s")
-            if feed.size and not np.all(feed > 0.0):
-                raise InputError("OptimisedPlan: every planned feed must be > 0")
-            object.__setattr__(self, "tau_feed_mm_s", feed)
-
-
-@dataclass(frozen=True)
 class NlpReport:
     """What one solve did: knots, IPOPT iterations and status, SQP rounds, planned time."""
 
@@ -126,6 +108,25 @@ class NlpReport:
     min_clearance_mm: float
     milling_s: float
     solve_s: float
+
+
+@dataclass(frozen=True)
+class OptimisedPlan(MillingPlan):
+    """A ``MillingPlan`` with its planned feed: ``tau_feed_mm_s`` (S,) at every sample of
+    ``tau_open`` (the feed of the segment it lies on). A controller that knows only
+    ``MillingPlan`` follows ``tau_open`` at its own feed; the accuracy experiment follows
+    the planned feeds."""
+
+    tau_feed_mm_s: FloatArray | None = None
+    report: NlpReport | None = None
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.tau_feed_mm_s is not None:
+            feed = frozen(self.tau_feed_mm_s, shape=(len(self.tau_open),), what="tau_feed_mm_s")
+            if feed.size and not np.all(feed > 0.0):
+                raise InputError("OptimisedPlan: every planned feed must be > 0")
+            object.__setattr__(self, "tau_feed_mm_s", feed)
 
 
 def resample_closed(
@@ -191,14 +192,17 @@ class CasadiNlp(TrajectoryOptimiser):
         """``extra_obstacles``: fixed obstacles beside ``config.fixtures`` (a lab's own)."""
         self.config = config
         self.extra_obstacles = extra_obstacles
-        self.last_report: NlpReport | None = None
-        self._arm: CasadiArm | None = None
-        self._fg: tuple[ca.Function, ca.Function] | None = None
+        # built once here: the component is sealed after configuration
+        self._arm = CasadiArm()
+        pose = self._arm.frame_pose("burr")
+        g = ca.vertcat(1000.0 * pose.translation, *self._orientation_rows(self._arm))
+        self._fg = (
+            ca.Function("task", [self._arm.q], [g]),
+            ca.Function("task_jac", [self._arm.q], [ca.jacobian(g, self._arm.q)]),
+        )
 
     # ------------------------------------------------------------------ helpers
     def _casadi_arm(self) -> CasadiArm:
-        if self._arm is None:
-            self._arm = CasadiArm()
         return self._arm
 
     def plan(
@@ -372,7 +376,7 @@ class CasadiNlp(TrajectoryOptimiser):
         nearest_w = np.clip(np.rint(where_w).astype(np.int64), 0, len(loop) * (m + 1) - 1)
         tau_index: IntArray = np.tile(loop, m + 1)[nearest_w]
         start = p + (c.burr_radius_mm + c.safety_mm) * n
-        self.last_report = NlpReport(
+        report = NlpReport(
             knots=s_count,
             variables=s_count * (kin.nq + 1) - 1,
             iterations=iterations,
@@ -402,6 +406,7 @@ class CasadiNlp(TrajectoryOptimiser):
             layer_depths_mm=layer_depths,
             initial_margin_mm=c.initial_margin_mm,
             tau_feed_mm_s=tau_feed,
+            report=report,
         )
 
     # ------------------------------------------------------------------ pieces
@@ -435,14 +440,7 @@ class CasadiNlp(TrajectoryOptimiser):
 
     def _task_functions(self) -> tuple[ca.Function, ca.Function]:
         """``g(q) -> (c mm, orientation rows)`` and its Jacobian ``G(q)`` (6, nq), from the
-        symbolic chain, built once."""
-        if self._fg is None:
-            arm = self._casadi_arm()
-            pose = arm.frame_pose("burr")
-            g = ca.vertcat(1000.0 * pose.translation, *self._orientation_rows(arm))
-            f = ca.Function("task", [arm.q], [g])
-            jac = ca.Function("task_jac", [arm.q], [ca.jacobian(g, arm.q)])
-            self._fg = (f, jac)
+        symbolic chain."""
         return self._fg
 
     def _project(self, q: FloatArray, command: FloatArray, iters: int = 3) -> FloatArray:

@@ -118,7 +118,7 @@ def _columns_so_far(path: Path) -> dict[str, dict[str, list[Any]]]:
     """What a file being written holds so far (nothing while its last message is partial)."""
     try:
         return _columns(path) if path.exists() else {}
-    except RuntimeError:
+    except (RuntimeError, ValueError):  # a partial message; no recording store yet
         return {}
 
 
@@ -353,7 +353,7 @@ def test_a_live_run_streams_to_the_viewer_listening_and_still_writes_its_file(
         start_new_session=True,  # the rerun script starts the viewer binary as its child
     )
     try:
-        end = time.monotonic() + 30
+        end = time.monotonic() + 60  # generous: the suite shares two cores
         while socket.socket().connect_ex(("127.0.0.1", port)) != 0:
             assert time.monotonic() < end and server.poll() is None, "no gRPC server"
             time.sleep(0.2)
@@ -364,6 +364,7 @@ def test_a_live_run_streams_to_the_viewer_listening_and_still_writes_its_file(
         rec.path("r/plan/tau_open", Points(R, [[0, 0, 0], [1, 0, 0]]))
         rec.close()
         assert "/run/state" in _columns(path)  # the file, as without --live
+        end = time.monotonic() + 60
         while "/r/plan/tau_open" not in _columns_so_far(received):
             assert time.monotonic() < end, "the live stream did not arrive"
             time.sleep(0.5)

@@ -94,6 +94,13 @@ class CasadiNlpConfig:
     weight_jerk: Annotated[float, at.Ge(0.0)] = 1.0e3
     weight_feed_change: Annotated[float, at.Ge(0.0)] = 1.0
 
+    def __post_init__(self) -> None:
+        if self.feed_min_mm_s >= self.feed_max_mm_s:
+            raise ValueError(
+                f"feed_min_mm_s ({self.feed_min_mm_s}) must be below feed_max_mm_s "
+                f"({self.feed_max_mm_s})"
+            )
+
 
 @dataclass(frozen=True)
 class NlpReport:
@@ -378,7 +385,7 @@ class CasadiNlp(TrajectoryOptimiser):
         start = p + (c.burr_radius_mm + c.safety_mm) * n
         report = NlpReport(
             knots=s_count,
-            variables=s_count * (kin.nq + 1) - 1,
+            variables=s_count * (3 + kin.nq - 6) + s_count - 1,  # dc, z, T
             iterations=iterations,
             status=status,
             rounds=rounds,

@@ -10,7 +10,6 @@ from biomill_core.errors import InputError
 from biomill_core.frames import Mi, Pri, R
 from biomill_core.geometry import Directions, Points, Transform
 from biomill_core.values import DepthProfile, MillingPath, SurfaceMap, TaskConstraint
-from biomill_hardware.mujoco.fixtures import Obstacle, fixtures
 from biomill_hardware.mujoco.scene import WORKSPACE_CENTRE_R_MM
 from biomill_plugins.trajectory.kinematics import CasadiArm
 from biomill_plugins.trajectory.nlp import (
@@ -19,6 +18,7 @@ from biomill_plugins.trajectory.nlp import (
     OptimisedPlan,
     cutting_force,
 )
+from biomill_plugins.trajectory.obstacles import Obstacle, fixtures
 from biomill_plugins.trajectory.open_loop import OpenLoopConfig, OpenLoopSpline
 
 EGG_RADIUS_MM = 21.0  # a hen egg's radius of curvature at its window site (sim-world.md)
@@ -143,15 +143,12 @@ def test_the_default_mouse_and_egg_plans_clear_their_fixtures() -> None:
 def test_an_obstacle_at_the_elbow_is_avoided_in_the_null_space() -> None:
     # a box 2 mm into the elbow's capsule (c_link4a, radius 55 mm) from the side, where the
     # arm's own IK posture puts it: only the redundant joints can clear it
-    nlp0 = CasadiNlp(FAST)
-    nlp0.plan(*_inputs(WORKSPACE_CENTRE_R_MM))
     from biomill_plugins.trajectory.collision import CollisionWorld
 
+    nlp0 = CasadiNlp(FAST)
+    plan0 = nlp0.plan(*_inputs(WORKSPACE_CENTRE_R_MM))
+    q = nlp0._start_posture(plan0.tau_open.xyz[0])  # the planner's own start posture
     world = CollisionWorld(())
-    from biomill_hardware.mujoco.robot import Kinematics
-
-    kin = Kinematics()
-    q = kin.set_comfortable((WORKSPACE_CENTRE_R_MM + np.array([1.0, 0.0, 0.55])) / 1000.0)
     world.place(q)
     elbow = next(s for s in world.shapes if s.name == "c_link4a")
     _, centre = world.shape_pose(elbow)
@@ -178,3 +175,12 @@ def test_joint_acceleration_ratio_is_the_central_difference_over_the_limit() -> 
     assert ratio.shape == (8, 3)
     assert np.allclose(ratio[1], 3.0 / ACCELERATION_LIMIT[1])
     assert np.allclose(np.delete(ratio, 1, axis=0), 0.0)
+
+
+def test_the_planners_rig_constants_are_the_simulated_rigs() -> None:
+    from biomill_hardware.mujoco.robot import DRILL_TILT_DEG, READY_Q, TOOL_ROTATION_R
+    from biomill_plugins.trajectory import nlp
+
+    assert CasadiNlpConfig().drill_tilt_deg == DRILL_TILT_DEG
+    assert np.allclose(nlp.tool_rotation(DRILL_TILT_DEG), TOOL_ROTATION_R, atol=1e-15)
+    assert np.array_equal(nlp.READY_Q, READY_Q)

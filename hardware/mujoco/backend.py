@@ -61,6 +61,7 @@ from biomill_core.values import (
 )
 from biomill_hardware.material import Workpiece, ft_noise
 from biomill_hardware.mujoco import visual
+from biomill_hardware.mujoco.fixtures import add_fixtures
 from biomill_hardware.mujoco.robot import (
     BURR_RADIUS_M,
     BURR_SITE,
@@ -80,6 +81,7 @@ from biomill_hardware.mujoco.scene import (
 )
 from biomill_hardware.specimens import make_specimen
 from biomill_hardware.specimens.truth import SpecimenTruth
+from biomill_plugins.trajectory.obstacles import fixtures
 
 SPECIMENS = ("egg", "mouse", "cochlea")
 FT_BUFFER = 1 << 16
@@ -549,7 +551,10 @@ class MujocoRig(Rig, Telemetry):
         if material is None:
             material = Workpiece(truth)
         handles_box: list[Any] = []
-        extras: tuple[Extra, ...] = ()
+        # the rig's objective and the specimen's holder: contact-free, unrendered geoms
+        # (fixtures.py), so the physics and the images are those of a scene without them
+        fixture_set = fixtures(truth.kind)
+        extras: tuple[Extra, ...] = (lambda spec: add_fixtures(spec, fixture_set),)
         if microscope:
             from biomill_hardware.mujoco import microscope as mscs
 
@@ -558,7 +563,7 @@ class MujocoRig(Rig, Telemetry):
                 handles_box.append(h)
                 return h
 
-            extras = (add,)
+            extras = (*extras, add)
         engine = _Engine(config, truth, material, seed, extras)
         handles = handles_box[0] if handles_box else None
         self._arm = MujocoArm(engine)

@@ -22,8 +22,8 @@ from biomill_core.frames import Mi, Pri, R
 from biomill_core.geometry import Directions, Points, Transform
 from biomill_core.interfaces import TrajectoryOptimiser
 from biomill_core.values import DepthProfile, MillingPath, SurfaceMap, TaskConstraint
-from biomill_hardware.mujoco.scene import WORKSPACE_CENTRE_R_MM
 from biomill_plugins.trajectory.nlp import CasadiNlp, CasadiNlpConfig, NlpReport
+from biomill_plugins.trajectory.obstacles import WORKSPACE_CENTRE_R_MM
 from biomill_plugins.trajectory.open_loop import OpenLoopConfig, OpenLoopSpline
 
 CAP_RADIUS_MM = 21.0

@@ -7,7 +7,7 @@ it already ships with the ``pin`` wheel, so it adds no dependency.
 
 The arm's collision shapes are the primitive geoms of ``arm.xml`` (capsules, cylinders,
 boxes, spheres), each on its body, read from MuJoCo's compiled model of the same file; the
-obstacles are ``biomill_hardware.mujoco.fixtures`` plus the specimen's reconstructed surface as
+obstacles are ``biomill_plugins.trajectory.obstacles`` plus the specimen's reconstructed surface as
 a triangle mesh. The burr's cutting ball is never checked against the specimen surface: it
 is meant to be in its groove. Distances are in mm.
 """
@@ -24,8 +24,8 @@ import pinocchio as pin
 from scipy.spatial import Delaunay
 
 from biomill_core.arrays import FloatArray
-from biomill_hardware.mujoco.fixtures import Obstacle
-from biomill_hardware.mujoco.robot import ARM_XML
+from biomill_plugins.trajectory.kinematics import ARM_XML
+from biomill_plugins.trajectory.obstacles import Obstacle
 
 CUTTING_BALL = "c_burr"
 """The burr's cutting sphere: excused from the specimen surface (it cuts there)."""

@@ -12,6 +12,7 @@ Everything is SI (metres, radians), as Pinocchio is.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from importlib import resources
 from pathlib import Path
 
 import casadi as ca
@@ -20,8 +21,10 @@ import pinocchio as pin
 
 from biomill_core.arrays import FloatArray
 
-ARM_XML: Path = Path(__file__).resolve().parents[2] / "hardware" / "mujoco" / "arm.xml"
-"""The one MJCF file of the arm (the simulated world loads the same file)."""
+ARM_XML: Path = Path(str(resources.files("biomill_hardware.mujoco").joinpath("arm.xml")))
+"""The arm's robot description, the one MJCF file the simulated world also loads. A planner
+reads its robot's description as a lab's reads its URDF; it imports nothing of the
+simulator (tests/test_sim_robot.py checks that no plugin does)."""
 
 # Joint kinds Pinocchio's MJCF parser produces for arm.xml: revolute and prismatic about an
 # axis of the joint frame. Anything else is refused rather than guessed.

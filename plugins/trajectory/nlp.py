@@ -32,20 +32,20 @@ import pinocchio as pin
 
 from biomill_core.arrays import FloatArray, IntArray, frozen
 from biomill_core.component import ComponentSpec
-from biomill_core.errors import HardwareFault, InputError
+from biomill_core.errors import InputError
 from biomill_core.frames import Mi, Pri, R
 from biomill_core.geometry import Points, Transform
 from biomill_core.hookspecs import hookimpl
 from biomill_core.interfaces import TrajectoryOptimiser
 from biomill_core.values import MillingPath, MillingPlan, SurfaceMap, TaskConstraint
-from biomill_hardware.mujoco.fixtures import FixtureSet, Obstacle, fixtures
-from biomill_hardware.mujoco.robot import ARM_XML, TOOL_ROTATION_R, Kinematics
 from biomill_plugins.trajectory.collision import Clearance, CollisionWorld
 from biomill_plugins.trajectory.kinematics import (
     ACCELERATION_LIMIT,
+    ARM_XML,
     VELOCITY_LIMIT,
     CasadiArm,
 )
+from biomill_plugins.trajectory.obstacles import FixtureSet, Obstacle, fixtures
 from biomill_plugins.trajectory.open_loop import interpolate, project_longitudinal
 
 # The planner's model of the cutting force: the world's published force law with its
@@ -56,6 +56,27 @@ from biomill_plugins.trajectory.open_loop import interpolate, project_longitudin
 NOMINAL_LINE_LOAD_N_PER_MM = 2.5
 NOMINAL_TANGENTIAL_RATIO = 0.5
 NOMINAL_TOOL_STIFFNESS_N_PER_MM = 200.0
+
+READY_Q: FloatArray = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785, 0.0])
+"""Franka's 'ready' posture (franka_ros / libfranka examples), the feed at mid-stroke: where
+the IK starts, as the rig's own does."""
+JOINT_SCALE: FloatArray = np.r_[np.ones(7), 0.15]
+"""S in q = S q~, the joint space in which steps are of minimal norm: a metre of feed costs
+what a radian of a hinge with a 0.15 m lever does (the rig's IK weights the feed the same,
+(1 / 0.15 m)^2), so the redundancy is not spent on the +-5 mm feed stroke."""
+LIMIT_MARGIN: FloatArray = np.r_[np.full(7, 0.05), 0.0002]
+"""Kept inside every hinge's (rad) and the feed's (m) range, the rig's IK margins."""
+
+
+def tool_rotation(tilt_deg: float) -> FloatArray:
+    """{Tool} in {R}: the drill axis (tool z) points down, tilted ``tilt_deg`` from the
+    vertical about {R}'s y axis towards the robot base (the rig's fixed approach direction)."""
+    t = math.radians(tilt_deg)
+    ry = np.array(
+        [[math.cos(t), 0.0, math.sin(t)], [0.0, 1.0, 0.0], [-math.sin(t), 0.0, math.cos(t)]]
+    )
+    out: FloatArray = ry @ np.diag([1.0, -1.0, -1.0])
+    return out
 
 
 @dataclass(frozen=True)
@@ -70,6 +91,8 @@ class CasadiNlpConfig:
     spacing_mm: Annotated[float, at.Gt(0.0), at.Le(0.5)] = 0.02
     neighbours: Annotated[int, at.Ge(6), at.Le(5000)] = 640
     max_lateral_gap_mm: Annotated[float, at.Gt(0.0), at.Le(5.0)] = 1.0
+    # The rig's fixed drill tilt (the simulated rig's DRILL_TILT_DEG; a test checks they agree)
+    drill_tilt_deg: Annotated[float, at.Ge(0.0), at.Le(90.0)] = 45.0
     knot_spacing_mm: Annotated[float, at.Ge(0.05), at.Le(2.0)] = 0.25
     # Feed bound: the removal law has no feed term, so the limit is the spindle's: 1 mm/s at
     # 30 000 rpm is ~0.25 um per flute on an 8-flute burr, still ploughing (modelling choice).
@@ -160,13 +183,17 @@ def _interp_rows(values: FloatArray, where: FloatArray, closed: bool) -> FloatAr
     return out
 
 
-def servo_compliance_mm_n(kin: Kinematics, q: FloatArray) -> FloatArray:
-    """C = J K_p^-1 J^T at the burr (mm/N): the arm's yield under a static force, from the
-    position servos' gains in arm.xml (what the rig's own contact balance uses)."""
+def servo_gains() -> FloatArray:
+    """K_p of the arm's eight position servos (N m/rad, N/m for the feed), from arm.xml."""
     model = mujoco.MjModel.from_xml_path(str(ARM_XML))
-    kp = np.array(model.actuator_gainprm[: kin.nq, 0], dtype=np.float64)
-    jac = kin.jacobian(q)[:3]
-    out: FloatArray = 1000.0 * jac @ np.diag(1.0 / kp) @ jac.T
+    out: FloatArray = np.array(model.actuator_gainprm[:8, 0], dtype=np.float64)
+    return out
+
+
+def servo_compliance_mm_n(g_pos_mm: FloatArray, kp: FloatArray) -> FloatArray:
+    """C = J K_p^-1 J^T at the burr (mm/N) from the position rows G (mm/rad) of the task
+    Jacobian: the arm's yield under a static force (what the rig's contact balance uses)."""
+    out: FloatArray = g_pos_mm @ np.diag(1.0 / kp) @ g_pos_mm.T / 1000.0
     return out
 
 
@@ -202,7 +229,9 @@ class CasadiNlp(TrajectoryOptimiser):
         # built once here: the component is sealed after configuration
         self._arm = CasadiArm()
         pose = self._arm.frame_pose("burr")
-        g = ca.vertcat(1000.0 * pose.translation, *self._orientation_rows(self._arm))
+        self._r0 = tool_rotation(config.drill_tilt_deg)
+        self._kp = servo_gains()
+        g = ca.vertcat(1000.0 * pose.translation, *self._orientation_rows(self._arm, self._r0))
         self._fg = (
             ca.Function("task", [self._arm.q], [g]),
             ca.Function("task_jac", [self._arm.q], [ca.jacobian(g, self._arm.q)]),
@@ -275,19 +304,16 @@ class CasadiNlp(TrajectoryOptimiser):
             )
         f_s = force[layer_of, knot_of]
 
-        kin = Kinematics()
-        try:
-            kin.set_comfortable(target[0] / 1000.0)
-        except HardwareFault as exc:
-            raise InputError(f"unreachable plan: the first knot ({exc})") from exc
-        comp = servo_compliance_mm_n(kin, kin.comfortable_q) if c.compensate else np.zeros((3, 3))
+        q_start = self._start_posture(target[0])
+        g_start = np.asarray(self._fg[1](q_start), dtype=np.float64)
+        comp = servo_compliance_mm_n(g_start[:3], self._kp) if c.compensate else np.zeros((3, 3))
         f_vec = f_s[:, None] * nrm - NOMINAL_TANGENTIAL_RATIO * f_s[:, None] * t_s
         shift = f_vec @ comp.T
         if c.compensate:
             shift += (f_s / NOMINAL_TOOL_STIFFNESS_N_PER_MM)[:, None] * nrm
         command0 = target - shift  # the command whose predicted cut is the target
 
-        q0 = self._initial_joints(kin, command0)
+        q0 = self._initial_joints(q_start, command0)
         seg = np.linalg.norm(np.diff(command0, axis=0), axis=1)
         plunge = np.diff(layer_of) != 0
         t_lo = np.where(plunge, seg / c.plunge_feed_mm_s, seg / c.feed_max_mm_s)
@@ -320,7 +346,6 @@ class CasadiNlp(TrajectoryOptimiser):
                     t_lo,
                     t_hi,
                     rows,
-                    kin,
                     frozenset(acc_rows),
                 )
             except InputError:
@@ -348,7 +373,8 @@ class CasadiNlp(TrajectoryOptimiser):
                 )
             cuts.extend(violated)
             acc_rows |= {int(v) for v in near}
-        p_cmd = np.array([kin.burr_pose(q)[0] * 1000.0 for q in q_sol])
+        p_cmd = np.asarray(self._fg[0].map(s_count)(q_sol.T), dtype=np.float64).T[:, :3]
+        nq = q_sol.shape[1]
 
         # Dense output: the open-loop layers through every contour point (PCHIP, so the
         # contour's own shape is kept between knots) plus the knots' corrections (command
@@ -374,7 +400,7 @@ class CasadiNlp(TrajectoryOptimiser):
         samples = samples + np.column_stack(
             [np.interp(sigma, seq, correction[:, j]) for j in range(3)]
         )
-        q_dense = np.column_stack([np.interp(sigma, seq, q_sol[:, j]) for j in range(kin.nq)])
+        q_dense = np.column_stack([np.interp(sigma, seq, q_sol[:, j]) for j in range(nq)])
         nearest = np.clip(np.rint(sigma).astype(np.int64), 0, s_count - 1)
         self._final_check(world, world_surface, q_dense, samples, nearest, layer_of, knot_of)
         feed = seg_len(p_cmd) / np.maximum(t_sol, 1e-9)
@@ -385,7 +411,7 @@ class CasadiNlp(TrajectoryOptimiser):
         start = p + (c.burr_radius_mm + c.safety_mm) * n
         report = NlpReport(
             knots=s_count,
-            variables=s_count * (3 + kin.nq - 6) + s_count - 1,  # dc, z, T
+            variables=s_count * (3 + nq - 6) + s_count - 1,  # dc, z, T
             iterations=iterations,
             status=status,
             rounds=rounds,
@@ -418,7 +444,7 @@ class CasadiNlp(TrajectoryOptimiser):
 
     # ------------------------------------------------------------------ pieces
     def _check_cone(self, normals: FloatArray) -> None:
-        axis = TOOL_ROTATION_R[:, 2]
+        axis = self._r0[:, 2]
         cos = -(normals @ axis)
         bad = np.flatnonzero(cos < math.cos(math.radians(self.config.cone_half_angle_deg)))
         if bad.size:
@@ -430,20 +456,55 @@ class CasadiNlp(TrajectoryOptimiser):
                 f"{self.config.cone_half_angle_deg}"
             )
 
-    def _initial_joints(self, kin: Kinematics, command: FloatArray) -> FloatArray:
-        """The rig's own IK along the commands from the comfortable posture (warm-started)."""
-        q = kin.comfortable_q.copy()
-        out = np.empty((len(command), kin.nq))
-        for s, x in enumerate(command):
-            try:
-                q = kin.solve(x / 1000.0, q, iters=50)
-            except HardwareFault as exc:
-                raise InputError(
-                    f"unreachable plan: sample {s} at {np.round(x, 3)} mm in {{R}} is outside "
-                    f"the arm's workspace within its joint limits ({exc})"
-                ) from exc
-            out[s] = q
-        return out
+    def _start_posture(self, target_mm: FloatArray) -> FloatArray:
+        """Damped least squares from the ready posture to the first command with the rig's
+        orientation, the feed held at mid-stroke (so it keeps +-5 mm), joints kept inside
+        their ranges by clamping; refused when it does not get there."""
+        f, jac = self._fg
+        arm = self._arm
+        lo, hi = arm.lower + LIMIT_MARGIN, arm.upper - LIMIT_MARGIN
+        goal = np.r_[target_mm, np.zeros(3)]
+        q = READY_Q.copy()
+        r = goal - np.asarray(f(q), dtype=np.float64).reshape(-1)
+        for _ in range(400):
+            if float(np.max(np.abs(r))) < 1e-9:
+                break
+            g = np.asarray(jac(q), dtype=np.float64)
+            g[:, -1] = 0.0  # the feed axis stays where it is
+            q = np.clip(q + g.T @ np.linalg.solve(g @ g.T + 1e-6 * np.eye(6), r), lo, hi)
+            r = goal - np.asarray(f(q), dtype=np.float64).reshape(-1)
+        if float(np.max(np.abs(r[:3]))) > 1e-6 or float(np.max(np.abs(r[3:]))) > 1e-8:
+            raise InputError(
+                f"unreachable plan: sample 0 at {np.round(target_mm, 3)} mm in {{R}} is outside "
+                f"the arm's workspace within its joint limits (residual "
+                f"{float(np.linalg.norm(r[:3])):.4f} mm)"
+            )
+        return q
+
+    def _initial_joints(self, q_start: FloatArray, command: FloatArray) -> FloatArray:
+        """Every command's joints from the start posture by minimal-norm Gauss-Newton (so the
+        postures vary smoothly along the path); refused where one is out of reach or out of
+        its joint range."""
+        arm = self._arm
+        qs = self._project(np.tile(q_start, (len(command), 1)), command, iters=10)
+        val = np.asarray(self._fg[0].map(len(qs))(qs.T), dtype=np.float64).T
+        err = np.linalg.norm(val[:, :3] - command, axis=1)
+        bad = np.flatnonzero((err > 1e-6) | (np.max(np.abs(val[:, 3:]), axis=1) > 1e-8))
+        if bad.size:
+            s = int(bad[0])
+            raise InputError(
+                f"unreachable plan: sample {s} at {np.round(command[s], 3)} mm in {{R}} is "
+                f"outside the arm's workspace (residual {err[s]:.4f} mm)"
+            )
+        out_lo = qs < arm.lower + LIMIT_MARGIN
+        out_hi = qs > arm.upper - LIMIT_MARGIN
+        if np.any(out_lo | out_hi):
+            s, j = (int(v[0]) for v in np.nonzero(out_lo | out_hi))
+            raise InputError(
+                f"joint limits: joint {j + 1} would be at {qs[s, j]:.4f} at sample {s}, "
+                f"outside [{arm.lower[j]:.4f}, {arm.upper[j]:.4f}] less the margin"
+            )
+        return qs
 
     def _task_functions(self) -> tuple[ca.Function, ca.Function]:
         """``g(q) -> (c mm, orientation rows)`` and its Jacobian ``G(q)`` (6, nq), from the
@@ -464,7 +525,9 @@ class CasadiNlp(TrajectoryOptimiser):
                 break
             big = np.asarray(jac.map(s_count)(q.T), dtype=np.float64)  # (6, nq * S)
             g = big.reshape(6, s_count, -1).transpose(1, 0, 2)
-            q = q + np.einsum("sij,sj->si", np.linalg.pinv(g), r)
+            # weighted minimal norm: G~ = G S, dq = S G~^+ r
+            step = np.einsum("sij,sj->si", np.linalg.pinv(g * JOINT_SCALE), r)
+            q = q + step * JOINT_SCALE
         return q
 
     def _solve(
@@ -480,7 +543,6 @@ class CasadiNlp(TrajectoryOptimiser):
         t_lo: FloatArray,
         t_hi: FloatArray,
         cuts: list[tuple[int, FloatArray, float]],
-        kin: Kinematics,
         acc_rows: frozenset[int] = frozenset(),
     ) -> tuple[FloatArray, FloatArray, int, str]:
         """One SQP round: the burr-centre corrections dc_s (mm), null-space steps z_s and
@@ -493,9 +555,11 @@ class CasadiNlp(TrajectoryOptimiser):
         c_now = np.asarray(f.map(s_count)(q_lin.T), dtype=np.float64).T[:, :3]
         big = np.asarray(jac.map(s_count)(q_lin.T), dtype=np.float64)
         g_all = big.reshape(6, s_count, nq).transpose(1, 0, 2)
-        _, _, vt = np.linalg.svd(g_all)
-        null = vt[:, 6:, :].transpose(0, 2, 1)  # (S, nq, nq - 6)
-        pinv = np.linalg.pinv(g_all)[:, :, :3]  # (S, nq, 3)
+        # in the weighted joint space q = S q~ (the feed's metre costs a 0.15 m lever's radian)
+        g_w = g_all * JOINT_SCALE
+        _, _, vt = np.linalg.svd(g_w)
+        null = JOINT_SCALE[None, :, None] * vt[:, 6:, :].transpose(0, 2, 1)  # (S, nq, nq - 6)
+        pinv = JOINT_SCALE[None, :, None] * np.linalg.pinv(g_w)[:, :, :3]  # (S, nq, 3)
         nz = nq - 6
         dc = ca.SX.sym("dc", 3, s_count)
         z = ca.SX.sym("z", nz, s_count)
@@ -534,7 +598,7 @@ class CasadiNlp(TrajectoryOptimiser):
             np.full(s_count, c.lateral_tol_mm),
             np.full(s_count, c.depth_tol_mm),
         ]
-        margin = np.r_[np.full(7, kin.settings.limit_margin_rad), kin.settings.limit_margin_m]
+        margin = LIMIT_MARGIN
         arm = self._casadi_arm()
         g.append(ca.vec(q_expr))
         lbg.append(np.repeat((arm.lower + margin)[:, None], s_count, 1).T.reshape(-1))
@@ -604,11 +668,10 @@ class CasadiNlp(TrajectoryOptimiser):
         return q_new, xs[n_dc + n_z :], int(stats.get("iter_count", 0)), status
 
     @staticmethod
-    def _orientation_rows(arm: CasadiArm) -> list[Any]:
-        """The rig's fixed tool orientation: z_tool _|_ x0, y0 and x_tool _|_ y0 (three
+    def _orientation_rows(arm: CasadiArm, r0: FloatArray) -> list[Any]:
+        """The rig's fixed tool orientation ``r0``: z_tool _|_ x0, y0 and x_tool _|_ y0 (three
         independent rows; z_tool = +z0 follows from the start posture)."""
         rot = arm.frame_pose("burr").rotation
-        r0 = TOOL_ROTATION_R
         return [
             ca.dot(rot[:, 2], ca.DM(r0[:, 0])),
             ca.dot(rot[:, 2], ca.DM(r0[:, 1])),

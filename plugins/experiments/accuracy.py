@@ -10,8 +10,9 @@ evaluator: the planners get only a surface map and two transforms).
   contour's in-plane normal; its centre is the removal-weighted centroid of the part deeper
   than a fifth of its peak. The machined centreline is registered to the template by a
   translation (the paper registers machined contours to their templates), and the error is
-  the distance of each registered centre from the template along the normal. These errors
-  were fitted to nothing in the world.
+  the distance of each registered centre from the template along the normal (near a corner
+  only the part of the cross-section nearest this stretch of the template counts). These
+  errors were fitted to nothing in the world.
 * Depth error per layer (Table V): a circle of ``depth_circle_mm`` radius milled in one pass
   at each commanded depth; commanded minus realised depth below the true surface at the
   contour points (positive: shallower), the first 5 % of the loop (re-milled on closing)
@@ -41,6 +42,7 @@ from typing import Annotated, Any
 import annotated_types as at
 import numpy as np
 from scipy.ndimage import map_coordinates
+from scipy.spatial import cKDTree
 
 from biomill_core.arrays import FloatArray
 from biomill_core.component import ComponentSpec
@@ -184,6 +186,14 @@ def lateral_errors(
     cols = (pts[..., 0] - g.x0_mm) / g.cell_mm
     rows = (pts[..., 1] - g.y0_mm) / g.cell_mm
     prof = map_coordinates(removed, [rows.ravel(), cols.ravel()], order=1).reshape(rows.shape)
+    # near a corner the normal line also crosses the other side's groove: keep only the part
+    # of the profile whose nearest template point lies within 0.5 mm of arc of this one
+    seg = np.linalg.norm(np.diff(np.vstack([path_s, path_s[:1]]), axis=0), axis=1)
+    arc = np.r_[0.0, np.cumsum(seg)[:-1]]
+    _, nearest = cKDTree(path_s).query(pts.reshape(-1, 2))
+    gap = np.abs(arc[np.asarray(nearest).reshape(rows.shape)] - arc[:, None])
+    gap = np.minimum(gap, seg.sum() - gap)  # a closed contour's arc wraps
+    prof = np.where(gap <= 0.5, prof, 0.0)
     peak = prof.max(axis=1, keepdims=True)
     w = np.where(prof > 0.2 * peak, prof, 0.0)
     centre_off = (w * off).sum(axis=1) / np.maximum(w.sum(axis=1), 1e-12)

@@ -44,3 +44,26 @@ def test_good_weights_load(tmp_path: Path) -> None:
     path = tmp_path / "w.pt"
     torch.save({"state": {"x": torch.zeros(2)}}, path)
     assert load_weights_file(path, "x", "y")["state"]["x"].shape == (2,)
+
+
+def test_a_scan_with_corrupted_bytes_in_its_gzip_stream_is_refused(tmp_path: Path) -> None:
+    # Random voxels make deflate store its blocks as they are: 8 flipped bytes there break no
+    # code, only the stream's CRC-32, which nibabel's reader never checks.
+    import nibabel as nib
+
+    from biomill_core.frames import Specimen
+    from biomill_plugins.datasets.maga2017 import read_volume
+
+    path = tmp_path / "scan.nii.gz"
+    data = np.random.default_rng(0).integers(0, 255, (40, 40, 40), dtype=np.uint8)
+    nib.save(nib.Nifti1Image(data, np.eye(4)), str(path))
+    assert read_volume(path, Specimen).data.shape == (40, 40, 40)
+    raw = bytearray(path.read_bytes())
+    mid = len(raw) // 2
+    raw[mid : mid + 8] = bytes(b ^ 0xFF for b in raw[mid : mid + 8])
+    path.write_bytes(bytes(raw))
+    silently = np.asarray(nib.load(str(path)).dataobj)  # the reader alone: no error
+    assert not np.array_equal(silently, data)
+    with pytest.raises(InputError) as err:
+        read_volume(path, Specimen)
+    assert str(path) in str(err.value) and "\n" not in str(err.value)

@@ -18,6 +18,7 @@ Any directory laid out like the shared one works::
 
 from __future__ import annotations
 
+import gzip
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -104,6 +105,8 @@ def read_volume(path: Path, frame: type[F]) -> Volume[F]:
     if not path.is_file():
         raise InputError(f"volume {str(path)!r} not found: expected a NIfTI .nii or .nii.gz file")
     try:
+        if path.name.endswith(".gz"):
+            _check_gzip(path)
         img = nib.load(str(path))
         if isinstance(img, SpatialImage):
             data = np.asarray(img.dataobj)
@@ -113,6 +116,14 @@ def read_volume(path: Path, frame: type[F]) -> Volume[F]:
     if not isinstance(img, SpatialImage):
         raise InputError(f"{str(path)!r} is not a volume image: expected NIfTI")
     return Volume(frame, data, affine, path)
+
+
+def _check_gzip(path: Path) -> None:
+    """Read the whole gzip stream once: Python's gzip checks its CRC-32 and length at the
+    end, which nibabel's reader does not (a scan with 8 corrupted bytes read as bone-free)."""
+    with gzip.open(path, "rb") as f:
+        while f.read(1 << 22):
+            pass
 
 
 # ---------------------------------------------------------------- landmarks

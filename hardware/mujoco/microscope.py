@@ -26,6 +26,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -912,7 +913,9 @@ def lab_calibration(
         "board": asdict(brd),
         "seconds": time.perf_counter() - t0,
     }
-    path.write_text(json.dumps(_to_json(cal, extra), indent=1))
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(_to_json(cal, extra), indent=1))
+    os.replace(tmp, path)  # atomic: a killed calibration never leaves half a file
     return cal
 
 

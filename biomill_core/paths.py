@@ -6,9 +6,12 @@ the cache and never committed: the maga2017 data is GPL-3.0.
 
 from __future__ import annotations
 
+import fcntl
 import os
 import pickle
 import zipfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -71,3 +74,16 @@ def maga2017_dir(override: str | None = None) -> Path:
         f"maga2017 data not found at {where!r}: expected a directory with templates/ "
         "(and targets/, target_landmarks/); pass --atlas/--targets or set BIOMILL_MAGA2017"
     )
+
+
+@contextmanager
+def cache_lock(entry: Path) -> Iterator[None]:
+    """Hold an exclusive lock for building cache ``entry`` (``ENTRY.lock`` beside it): a second
+    process that needs the same entry waits, then reads what the first one wrote, instead of
+    building it too. The lock goes with the process if it dies."""
+    with open(entry.with_name(entry.name + ".lock"), "a") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)

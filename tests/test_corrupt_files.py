@@ -67,3 +67,36 @@ def test_a_scan_with_corrupted_bytes_in_its_gzip_stream_is_refused(tmp_path: Pat
     with pytest.raises(InputError) as err:
         read_volume(path, Specimen)
     assert str(path) in str(err.value) and "\n" not in str(err.value)
+
+
+def test_a_second_builder_of_a_cache_entry_waits_for_the_first_and_reads_it(
+    tmp_path: Path,
+) -> None:
+    # Unit: one cache entry, two builders (threads: flock locks per open file, so two opens
+    # in one process exclude each other as two processes would).
+    import threading
+    import time
+
+    from biomill_core.paths import cache_lock
+
+    entry = tmp_path / "prior.npz"
+    inside = threading.Event()
+    seen: list[bool] = []
+
+    def first() -> None:
+        with cache_lock(entry):
+            inside.set()
+            time.sleep(0.3)
+            entry.write_bytes(b"built")
+
+    def second() -> None:
+        inside.wait()
+        with cache_lock(entry):
+            seen.append(entry.is_file())
+
+    threads = [threading.Thread(target=first), threading.Thread(target=second)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=10)
+    assert seen == [True]  # it found the entry built, so it need not build it again

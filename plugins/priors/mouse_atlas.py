@@ -72,7 +72,7 @@ from biomill_core.frames import Pri
 from biomill_core.geometry import Directions, Points
 from biomill_core.hookspecs import hookimpl
 from biomill_core.interfaces import PriorSource
-from biomill_core.paths import CORRUPT_FILE_ERRORS, cache_dir, maga2017_dir
+from biomill_core.paths import CORRUPT_FILE_ERRORS, cache_dir, cache_lock, maga2017_dir
 from biomill_core.values import Anatomy, LabelScheme, Landmarks, TriangleMesh
 from biomill_plugins.datasets.maga2017 import (
     BREGMA,
@@ -409,17 +409,18 @@ def build(atlas_dir: Path | None = None, force: bool = False) -> tuple[Anatomy, 
     t0 = time.perf_counter()
     root = atlas_dir if atlas_dir is not None else maga2017_dir()
     path = _cache_path(root)
-    built = force or not path.is_file()
-    if built:
-        anatomy = _build_anatomy(root)
-        _save(anatomy, path)
-    else:
-        broken: tuple[type[BaseException], ...] = (*CORRUPT_FILE_ERRORS, InputError)
-        try:
-            anatomy = _load(path)
-        except broken:  # a stale or broken cache: rebuild
-            anatomy, built = _build_anatomy(root), True
+    with cache_lock(path):  # a second process waits for the first one's build, then reads it
+        built = force or not path.is_file()
+        if built:
+            anatomy = _build_anatomy(root)
             _save(anatomy, path)
+        else:
+            broken: tuple[type[BaseException], ...] = (*CORRUPT_FILE_ERRORS, InputError)
+            try:
+                anatomy = _load(path)
+            except broken:  # a stale or broken cache: rebuild
+                anatomy, built = _build_anatomy(root), True
+                _save(anatomy, path)
     summary = build_summary(anatomy)
     summary.update(cache=str(path), built=built, seconds=round(time.perf_counter() - t0, 2))
     return anatomy, summary

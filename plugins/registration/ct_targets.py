@@ -30,7 +30,7 @@ from biomill_core.arrays import FloatArray, IntArray
 from biomill_core.errors import InputError
 from biomill_core.frames import Pri, Specimen
 from biomill_core.geometry import Points
-from biomill_core.paths import CORRUPT_FILE_ERRORS, cache_dir
+from biomill_core.paths import CORRUPT_FILE_ERRORS, cache_dir, cache_lock
 from biomill_core.values import Landmarks
 from biomill_plugins.datasets.maga2017 import (
     BONE_THRESHOLD,
@@ -102,15 +102,18 @@ def labelled_scan(record: TargetRecord, upsample: int = 2) -> LabelledScan:
         raise InputError(f"upsample must be >= 1, got {upsample}")
     path = _cache_path(record, upsample)
     landmarks = read_landmarks(record.landmarks, Specimen)
-    if path.is_file():
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                return LabelledScan(record.name, z["points"], z["normals"], z["labels"], landmarks)
-        except CORRUPT_FILE_ERRORS:  # a broken cache: rebuild it
-            pass
-    scan = _build(record, upsample)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz")
-    os.close(fd)
-    np.savez_compressed(tmp, points=scan.points, normals=scan.normals, labels=scan.labels)
-    os.replace(tmp, path)  # atomic: a concurrent reader never sees half a file
-    return scan
+    with cache_lock(path):  # parallel trials on one scan build it once
+        if path.is_file():
+            try:
+                with np.load(path, allow_pickle=False) as z:
+                    return LabelledScan(
+                        record.name, z["points"], z["normals"], z["labels"], landmarks
+                    )
+            except CORRUPT_FILE_ERRORS:  # a broken cache: rebuild it
+                pass
+        scan = _build(record, upsample)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz")
+        os.close(fd)
+        np.savez_compressed(tmp, points=scan.points, normals=scan.normals, labels=scan.labels)
+        os.replace(tmp, path)  # atomic: a concurrent reader never sees half a file
+        return scan

@@ -86,6 +86,12 @@ def read_toml(path: Path) -> dict[str, Any]:
         raise InputError(f"config file {str(path)!r} does not exist") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"config file {str(path)!r} is not valid TOML: {exc}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"config file {str(path)!r} is not text: expected TOML") from None
+    except IsADirectoryError:
+        raise InputError(
+            f"config file {str(path)!r} is a directory: expected a TOML file"
+        ) from None
 
 
 def apply_overrides(raw: Mapping[str, Any], overrides: Sequence[str]) -> dict[str, Any]:

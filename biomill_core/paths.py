@@ -51,7 +51,18 @@ def cache_dir(*parts: str) -> Path:
         xdg = os.environ.get("XDG_CACHE_HOME", str(Path.home() / ".cache"))
         root = str(Path(xdg) / "biomill")
     path = Path(root).joinpath(*parts)
-    path.mkdir(parents=True, exist_ok=True)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(
+            f"cache directory {str(path)!r} cannot be made ({exc.strerror}): set BIOMILL_CACHE "
+            "to a writable directory"
+        ) from None
+    if not os.access(path, os.W_OK):
+        raise InputError(
+            f"cache directory {str(path)!r} is not writable: set BIOMILL_CACHE to a writable "
+            "directory"
+        )
     return path
 
 

@@ -100,3 +100,27 @@ def test_a_second_builder_of_a_cache_entry_waits_for_the_first_and_reads_it(
     for t in threads:
         t.join(timeout=10)
     assert seen == [True]  # it found the entry built, so it need not build it again
+
+
+def test_a_binary_config_file_is_one_line(tmp_path: Path) -> None:
+    from biomill_core.config import read_toml
+    from biomill_core.errors import ConfigError
+
+    path = tmp_path / "run.toml"
+    path.write_bytes(bytes(range(128, 256)))
+    with pytest.raises(ConfigError) as err:
+        read_toml(path)
+    assert str(path) in str(err.value) and "\n" not in str(err.value)
+
+
+def test_a_cache_directory_that_is_a_file_is_one_line(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from biomill_core.paths import cache_dir
+
+    root = tmp_path / "cache"
+    root.write_text("not a directory")
+    monkeypatch.setenv("BIOMILL_CACHE", str(root))
+    with pytest.raises(InputError) as err:
+        cache_dir("priors")
+    assert "BIOMILL_CACHE" in str(err.value) and "\n" not in str(err.value)

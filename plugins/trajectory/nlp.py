@@ -813,6 +813,6 @@ def biomill_components() -> list[ComponentSpec[Any, Any]]:
             "casadi_nlp",
             CasadiNlp,
             CasadiNlpConfig,
-            "Knots, joints and feeds by IPOPT: contour, depth, time, jerk; limits, force, FCL.",
+            "Knots, joints and feeds by IPOPT: contour, depth, time, jerk; limits, force, coal.",
         )
     ]

@@ -600,7 +600,7 @@ def test_a_thrust_drop_marks_a_point_through_and_refinement_clamps_it() -> None:
 
 
 def _clear_with_first_points_through(
-    clearing_pass_mm: float, through_clearing_mm: float
+    clearing_pass_mm: float, through_clearing_mm: float, through_step_mm: float = 0.01
 ) -> tuple[ControlContext, list[np.ndarray], ShellRig]:
     """S_term's clearing from 0.2 mm everywhere, the first 8 points already through by
     their thrust (this rig's thrust never drops)."""
@@ -612,6 +612,7 @@ def _clear_with_first_points_through(
         refine_step_mm=0.01,
         clearing_pass_mm=clearing_pass_mm,
         through_clearing_mm=through_clearing_mm,
+        through_step_mm=through_step_mm,
     )
     ctl = StateAdaptive(cfg)
     ctx = ctl.start(plan)
@@ -670,23 +671,7 @@ def test_a_segment_with_a_thrust_through_point_refines_in_the_through_step() -> 
 
 
 def test_the_thrust_guided_clearing_goes_in_the_through_step() -> None:
-    plan = _plan()
-    rig = ShellRig(plan.surface_path.points.xyz, np.full(N, 0.34))
-    cfg = StateAdaptiveConfig(
-        n_probes=4,
-        through_thrust_ratio=0.9,
-        refine_step_mm=0.01,
-        through_step_mm=0.005,
-        clearing_pass_mm=0.02,
-        through_clearing_mm=0.0,
-    )
-    ctl = StateAdaptive(cfg)
-    ctx = ctl.start(plan)
-    ctx.depth_mm = np.full(N, 0.2)
-    ctx.through_points = np.arange(N) < 8
-    ctx.thrust_n = np.full(N, 2.0)
-    seen = _record_follows(rig)
-    ctl._clear(ctx, rig)
+    ctx, seen, _ = _clear_with_first_points_through(0.02, 0.0, through_step_mm=0.005)
     assert len(seen) == 4  # 0.02 mm in passes of 0.005
     np.testing.assert_allclose(ctx.depth_mm[:8], 0.2)
     np.testing.assert_allclose(ctx.depth_mm[8:], 0.22, atol=1e-12)

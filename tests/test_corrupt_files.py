@@ -124,3 +124,25 @@ def test_a_cache_directory_that_is_a_file_is_one_line(
     with pytest.raises(InputError) as err:
         cache_dir("priors")
     assert "BIOMILL_CACHE" in str(err.value) and "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize(
+    ("thickness", "outer_nan", "says"),
+    [(0.0, False, "0.000 mm thick"), (2.5, False, "2.500 mm thick"), (0.3, True, "not finite")],
+)
+def test_a_vault_no_skull_has_is_refused_naming_the_scan(
+    thickness: float, outer_nan: bool, says: str
+) -> None:
+    # Unit: one decoded scan. The 16 maga2017 scans read 0.256-0.307 mm at the site.
+    from biomill_hardware.specimens.mouse import check_vault
+
+    outer = np.zeros((4, 4))
+    inner = outer - 0.3
+    if outer_nan:
+        outer[1, 2] = np.nan
+    path = Path("/data/targets/X_.nii.gz")
+    with pytest.raises(InputError) as err:
+        check_vault("X_", path, outer, inner, thickness)
+    msg = str(err.value)
+    assert "X_" in msg and says in msg and "\n" not in msg
+    check_vault("X_", path, np.zeros((4, 4)), inner, 0.3)  # a real skull passes

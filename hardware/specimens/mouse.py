@@ -142,6 +142,27 @@ def _fill(a: FloatArray) -> FloatArray:
     return out
 
 
+# The paper's mouse skulls are 0.27-0.51 mm thick (Sec. I); the 16 maga2017 scans read
+# 0.256-0.307 mm at the site (2026-12-18). Outside this the scan is corrupt or not a vault.
+SITE_THICKNESS_RANGE_MM = (0.1, 1.0)
+
+
+def check_vault(
+    name: str, path: Path, outer: FloatArray, inner: FloatArray, site_thickness_mm: float
+) -> None:
+    """Refuse a vault no skull has: surfaces not finite, or the site's thickness outside
+    ``SITE_THICKNESS_RANGE_MM`` (a scan whose bytes are wrong can still decode)."""
+    lo, hi = SITE_THICKNESS_RANGE_MM
+    where = f"scan {name!r} ({str(path)!r})"
+    if not (np.all(np.isfinite(outer)) and np.all(np.isfinite(inner))):
+        raise InputError(f"{where}: the vault's surfaces are not finite; the file may be corrupt")
+    if not lo <= site_thickness_mm <= hi:
+        raise InputError(
+            f"{where}: the skull is {site_thickness_mm:.3f} mm thick at the window site, "
+            f"outside the plausible {lo}-{hi} mm; the file may be corrupt or not a mouse skull"
+        )
+
+
 def scan_names(targets_dir: Path | None = None) -> list[str]:
     root = targets_dir if targets_dir is not None else maga2017_dir()
     return [r.name for r in list_targets(root)]
@@ -211,6 +232,7 @@ def make_mouse(
     ix = round((SITE_APML[1] - grid.x0_mm) / CELL_MM)
     site = np.array([SITE_APML[1], SITE_APML[0], float(outer[iy, ix])])
     t_site = float(outer[iy, ix] - inner[iy, ix])
+    check_vault(rec.name, rec.scan, outer, inner, t_site)
     zy, zx = np.gradient(outer, CELL_MM)
     zyy, _ = np.gradient(zy, CELL_MM)
     _, zxx = np.gradient(zx, CELL_MM)

@@ -13,6 +13,7 @@ from typing import Any
 
 import click
 import numpy as np
+import tomli_w
 
 from biomill_core import __version__, recording
 from biomill_core import runs as run_catalogue
@@ -419,6 +420,30 @@ def task_show(name: str, sets: tuple[str, ...], as_json: bool) -> None:
     else:
         for k, v in summary.items():
             click.echo(f"{k:<14} {v}")
+
+
+@cli.group()
+def config() -> None:
+    """Inspect run configs."""
+
+
+@config.command("show")
+@click.argument("task_name", metavar="TASK")
+@click.option("--set", "sets", multiple=True, metavar="ROLE.PARAM=VALUE", help="Override a value.")
+def config_show(task_name: str, sets: tuple[str, ...]) -> None:
+    """Print TASK's resolved default config as TOML, which ``run --config`` reads back.
+    TOML has no null: a parameter whose value is None is left out (it takes its default)."""
+    registry = _registry()
+    cfg = resolve(registry, apply_overrides({}, [f"task.name={task_name}", *sets]))
+    click.echo(tomli_w.dumps(_without_none(resolved_config(cfg))), nl=False)
+
+
+def _without_none(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _without_none(v) for k, v in value.items() if v is not None}
+    if isinstance(value, tuple | list):
+        return [_without_none(v) for v in value]
+    return value
 
 
 @cli.group()

@@ -81,3 +81,24 @@ def test_resuming_a_results_directory_of_another_campaign_names_the_difference(
     out = _run("experiment", "window", "--out", str(tmp_path), "--resume", "--trials", "1")
     assert out.returncode == 2
     assert "cannot resume" in out.stderr and "version: '0' there" in out.stderr
+
+
+@pytest.mark.parametrize("task", ["eggshell", "mouse_cranial_window"])
+def test_config_show_prints_toml_that_resolves_to_the_same_config(task: str) -> None:
+    # Unit: one task's default config, printed, read back and resolved again.
+    import tomllib
+
+    from biomill_core.config import apply_overrides, resolve
+    from biomill_core.recording import resolved_config
+    from biomill_core.registry import Registry
+
+    out = _run("config", "show", task, "--set", "controller.feed_mm_s=0.4")
+    assert out.returncode == 0, out.stderr
+    shown = tomllib.loads(out.stdout)
+    assert shown["task"]["name"] == task and shown["controller"]["feed_mm_s"] == 0.4
+    registry = Registry.load()
+    again = resolved_config(resolve(registry, shown))
+    direct = resolved_config(
+        resolve(registry, apply_overrides({}, [f"task.name={task}", "controller.feed_mm_s=0.4"]))
+    )
+    assert again == direct

@@ -251,10 +251,6 @@ class CasadiNlp(TrajectoryOptimiser):
         c = self.config
         if len(surface) < 3:
             raise InputError(f"surface map has {len(surface)} points; need at least 3")
-        if not (
-            np.all(np.isfinite(surface.points.xyz)) and np.all(np.isfinite(surface.normals.uvw))
-        ):
-            raise InputError("surface map has non-finite points or normals")
         t0 = time.perf_counter()
         p_mi = prior_to_mi.apply(constraint.contour.points)
         q_mi, n_mi = project_longitudinal(p_mi, surface, c.neighbours, c.max_lateral_gap_mm)

@@ -111,7 +111,11 @@ def approach(
             travel_mm=first_travel,
             force_n=f,
         )
-    raise HardwareFault(f"no contact within {2.0 * offset_mm:.3f} mm of travel")
+    raise NoContact(f"no contact within {2.0 * offset_mm:.3f} mm of travel")
+
+
+class NoContact(HardwareFault):
+    """An approach that found no surface within its travel (the tool stopped in air)."""
 
 
 def _descend(

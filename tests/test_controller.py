@@ -719,3 +719,37 @@ def test_the_final_probe_presses_every_location_once_with_the_spindle_off() -> N
     assert not rig.spindle.running
     probed = sorted(e for k, e in ListRecorder.log if k == "curve" and "probe_" in e)
     assert probed == sorted(f"perception/probe_{i}" for i in probe_indices(N, 4))
+
+
+def test_a_survey_contact_without_a_surface_is_interpolated_and_many_are_a_fault(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import biomill_plugins.controllers.state_adaptive as sa
+
+    real, calls = sa.approach, [0]
+
+    def first_step(miss_every: int) -> ControlContext:
+        def approach(*args: Any) -> Any:
+            calls[0] += 1
+            if calls[0] % miss_every == 0:
+                raise sa.NoContact("no contact within 0.240 mm of travel")
+            return real(*args)
+
+        calls[0] = 0
+        monkeypatch.setattr(sa, "approach", approach)
+        rig = ShellRig(_plan().surface_path.points.xyz, np.full(N, 0.34))
+        ctl = StateAdaptive(StateAdaptiveConfig(n_probes=8))
+        ctx = ctl.start(_plan())
+        ctl.step(ctx, rig, RelativeStiffness(RelativeConfig()), NullRecorder(NoConfig()))
+        return ctx
+
+    clean = first_step(10**6)
+    survey = calls[0]  # the survey's contacts, all found
+    assert survey > 20 and clean.surface_offset_mm is not None
+    # one miss: the run goes on, the offsets interpolated over the gap
+    one = first_step(survey // 2)
+    assert one.surface_offset_mm is not None and one.fault is None
+    np.testing.assert_allclose(one.surface_offset_mm, clean.surface_offset_mm, atol=0.005)
+    # every fifth one missing is more than survey_max_misses allows: a fault naming the count
+    with pytest.raises(HardwareFault, match=f"survey: {survey // 5} of {survey} contacts"):
+        first_step(5)

@@ -53,7 +53,7 @@ from scipy.ndimage import convolve1d
 from biomill_core.arrays import FloatArray, IntArray
 from biomill_core.component import ComponentSpec
 from biomill_core.context import ControlContext, MillingState
-from biomill_core.errors import InputError
+from biomill_core.errors import HardwareFault, InputError
 from biomill_core.frames import R
 from biomill_core.geometry import Directions, Points
 from biomill_core.hookspecs import hookimpl
@@ -68,7 +68,7 @@ from biomill_core.values import (
     UncertaintyWeights,
     Wrench,
 )
-from biomill_plugins.probing import ContactSettings, approach, probe
+from biomill_plugins.probing import ContactSettings, NoContact, approach, probe
 
 
 @dataclass(frozen=True)
@@ -121,6 +121,9 @@ class StateAdaptiveConfig:
     survey_spacing_mm: float = 0.4  # along the path (47 points on the 3 mm circle)
     survey_offset_mm: float = 0.12  # Delta d_c of the survey contacts
     survey_smoothing_points: int = 3  # Hanning window over the survey's interpolated offsets
+    # share of survey contacts that may find no surface within their travel and are
+    # interpolated instead (mouse 4003: one of 47, on a 33 deg flank, aborted the run)
+    survey_max_misses: Annotated[float, Ge(0.0), Le(0.5)] = 0.1
     # repeats of each refinement pass at the same target; 0 since the held lag: the same 4/4
     # calibration eggs in 37.8 sim min, not 47.0 (docs/method.md, fifth round)
     spark_out_passes: int = 0
@@ -515,25 +518,38 @@ class StateAdaptive(MillingController):
         length = float(np.sum(np.linalg.norm(np.diff(ring, axis=0), axis=1)))
         count = min(len(path), max(4, round(length / c.survey_spacing_mm)))
         idx = probe_indices(len(path), count)
-        found = []
+        found, touched = [], []
         for i in idx:
             p, n = xyz[i], path.normals.uvw[i]
-            contact = approach(
-                rig,
-                Points(R, p[None]),
-                Directions(R, n[None]),
-                c.survey_offset_mm,
-                plan.burr_radius_mm,
-                c.contact,
-            )
+            try:
+                contact = approach(
+                    rig,
+                    Points(R, p[None]),
+                    Directions(R, n[None]),
+                    c.survey_offset_mm,
+                    plan.burr_radius_mm,
+                    c.contact,
+                )
+            except NoContact:
+                # One point farther off than its travel (a steep flank under a high plan) is
+                # interpolated from its neighbours; many mean a calibration fault.
+                continue
             found.append(contact.surface_point.xyz[0])
+            touched.append(i)
+        missed = len(idx) - len(touched)
+        if missed > c.survey_max_misses * len(idx):
+            raise HardwareFault(
+                f"survey: {missed} of {len(idx)} contacts found no surface within their travel "
+                f"(more than survey_max_misses = {c.survey_max_misses} of them): check the "
+                "calibration and the registration"
+            )
         # Between contacts the planned path's own reconstruction noise is cancelled (its
         # residual off the window quadric); interpolating the contacts' height differences
         # instead kept it: a 35 um step between two path points of egg 3002 (docs/method.md)
         off = surface_offsets(
             xyz,
             path.normals.uvw,
-            idx,
+            touched,
             np.array(found),
             path.closed,
             c.survey_smoothing_points,

@@ -142,6 +142,9 @@ def run(
         if report.interrupted is None
         else signal.Signals(report.interrupted).name,
         "safe_state": report.safe_state,
+        "stage_times": {
+            t.stage: {"wall_s": t.wall_s, "cpu_s": t.cpu_s} for t in report.stage_times
+        },
     }
     if as_json:
         _emit(result)
@@ -168,16 +171,7 @@ def demo(seed: int, record: str | None, as_json: bool) -> None:
     registry = _registry()
     if record is None:
         record = str(new_run_path("eggshell", seed))
-    overrides = [
-        "task.name=eggshell",
-        "task.shape=circle",
-        "task.radius_mm=3.0",
-        f"seed={seed}",
-        "recorder.name=rerun",
-        f"recorder.path={json.dumps(record)}",
-        "recorder.overwrite=true",  # the demo's recording is its own output, remade each time
-    ]
-    cfg = resolve(registry, apply_overrides({}, overrides))
+    cfg = _demo_config(registry, seed, record)
     if not as_json:
         click.echo(f"biomill demo: eggshell window r = 3 mm on simulated egg {seed}")
         for role, choice in cfg.components.items():
@@ -207,6 +201,19 @@ def demo(seed: int, record: str | None, as_json: bool) -> None:
     # as a signal does.
     if report.interrupted is not None:
         raise SystemExit(128 + report.interrupted)
+
+
+def _demo_config(registry: Registry, seed: int, record: str) -> RunConfig:
+    overrides = [
+        "task.name=eggshell",
+        "task.shape=circle",
+        "task.radius_mm=3.0",
+        f"seed={seed}",
+        "recorder.name=rerun",
+        f"recorder.path={json.dumps(record)}",
+        "recorder.overwrite=true",  # the demo's recording is its own output, remade each time
+    ]
+    return resolve(registry, apply_overrides({}, overrides))
 
 
 @cli.command(
@@ -481,6 +488,45 @@ def bench_sim(as_json: bool) -> None:
     from biomill_hardware.mujoco.bench import bench_sim as run_bench
 
     _show(run_bench(), as_json)
+
+
+@bench.command("e2e")
+@click.option("--seed", type=int, default=0, show_default=True, help="Specimen seed.")
+@click.option("--json", "as_json", is_flag=True, help="Print JSON.")
+def bench_e2e(seed: int, as_json: bool) -> None:
+    """Where the demo's time goes: wall and CPU time of each stage of one eggshell window."""
+    import tempfile
+
+    from biomill_plugins.recorders.timed import timed
+
+    registry = _registry()
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg = _demo_config(registry, seed, str(Path(tmp) / "demo.rrd"))
+        components = _described(registry, cfg)
+        recorder, spent = timed(components.recorder)
+        report = run_procedure(dataclasses.replace(components, recorder=recorder), cfg.seed)
+    total_wall = sum(t.wall_s for t in report.stage_times)
+    total_cpu = sum(t.cpu_s for t in report.stage_times)
+    stages = {
+        t.stage: {
+            "wall_s": round(t.wall_s, 3),
+            "cpu_s": round(t.cpu_s, 3),
+            "wall_share": round(t.wall_s / total_wall, 4) if total_wall else 0.0,
+        }
+        for t in report.stage_times
+    }
+    _show(
+        {
+            "outcome": report.outcome,
+            "sim_minutes": round(report.sim_seconds / 60.0, 3),
+            "wall_s": round(total_wall, 3),
+            "cpu_s": round(total_cpu, 3),
+            "stages": stages,
+            # inside the stages above: the recorder's own calls (encoding, writing)
+            "recording": {"wall_s": round(spent.wall_s, 3), "cpu_s": round(spent.cpu_s, 3)},
+        },
+        as_json,
+    )
 
 
 @bench.command("trajectory")

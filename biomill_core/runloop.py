@@ -44,6 +44,35 @@ RETURN_SPEED_MM_S = 5.0  # back from the park position to the start pose, clear 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
+@dataclass(frozen=True)
+class StageTime:
+    """Wall and process CPU time (every thread) a run spent in one stage; the control
+    stage is split by the controller's state (``control/S_open``, ...)."""
+
+    stage: str
+    wall_s: float
+    cpu_s: float
+
+
+class _Clock:
+    """Charges the time since the last mark to the stage (and sub-stage) being run."""
+
+    def __init__(self) -> None:
+        self.stage, self._sub = "connect", ""
+        self._mark = (time.perf_counter(), time.process_time())
+        self._spent: dict[str, tuple[float, float]] = {}
+
+    def enter(self, stage: str, sub: str = "") -> None:
+        wall, cpu = time.perf_counter(), time.process_time()
+        key = f"{self.stage}/{self._sub}" if self._sub else self.stage
+        w0, c0 = self._spent.get(key, (0.0, 0.0))
+        self._spent[key] = (w0 + wall - self._mark[0], c0 + cpu - self._mark[1])
+        self.stage, self._sub, self._mark = stage, sub, (wall, cpu)
+
+    def times(self) -> tuple[StageTime, ...]:
+        return tuple(StageTime(k, w, c) for k, (w, c) in self._spent.items())
+
+
 class Interrupted(BaseException):
     """SIGINT or SIGTERM during a run. A BaseException, so that no plugin's ``except
     Exception`` swallows it; the run loop turns it into the safe stop."""
@@ -132,6 +161,7 @@ class RunReport:
     """The signal (SIGINT, SIGTERM) that ended the run, if one did."""
     safe_state: dict[str, Any] | None = None
     """How the safe stop left the rig: spindle running, tool tip ({R}, mm), problems."""
+    stage_times: tuple[StageTime, ...] = ()
 
     @property
     def terminated(self) -> bool:
@@ -173,19 +203,19 @@ def _run(c: Components, seed: int, max_steps: int, signals: _Signals) -> RunRepo
     cal: CalibrationResult | None = None
     plan: MillingPlan | None = None
     fault: str | None = None
-    stage = "connect"
+    clock = _Clock()
     try:
         rec.properties({"seed": seed, "version": __version__, "started": _now_iso()})
         rig = c.backend.connect(c.task.specimen, seed)
         rec.set_time(0, rig.now_s())
         log = recording.RunLog(rig, rec)
 
-        stage = "prior"
+        clock.enter("prior")
         anatomy = c.prior.load()
         constraint = c.task.constraint(anatomy)
         recording.prior(rec, anatomy, constraint)
 
-        stage = "reconstruction"
+        clock.enter("capture")
         home = rig.arm.tip()
         rig.arm.retract()  # image the specimen without the tool in view
         pair = rig.camera.capture()
@@ -193,10 +223,12 @@ def _run(c: Components, seed: int, max_steps: int, signals: _Signals) -> RunRepo
         stereo = rig.camera.calibration()
         log.drain()
         recording.stereo(rec, pair, stereo)
+
+        clock.enter("reconstruction")
         surface = c.reconstructor.reconstruct(pair, stereo)
         recording.surface(rec, surface, stereo)
 
-        stage = "segmentation"
+        clock.enter("segmentation")
         mask = c.segmenter.segment(pair.left, anatomy.scheme)
         if mask.scheme != anatomy.scheme:
             raise ConfigError(
@@ -206,23 +238,24 @@ def _run(c: Components, seed: int, max_steps: int, signals: _Signals) -> RunRepo
         labelled = label_surface(surface, mask, stereo.left)
         recording.segmentation(rec, mask, labelled)
 
-        stage = "registration"
+        clock.enter("registration")
         reg = c.registrar.register(anatomy, labelled)
         recording.registration(rec, reg)
 
-        stage = "calibration"
+        clock.enter("calibration")
         cal = c.calibrator.calibrate(rig, c.detector, stereo, surface)
         rec.set_time(0, rig.now_s())
         log.drain()
         recording.calibration(rec, cal)
 
-        stage = "trajectory"
+        clock.enter("trajectory")
         plan = c.trajectory.plan(constraint, reg.transform, surface, cal.transform)
         recording.plan(rec, plan)
 
-        stage = "control"
+        clock.enter("control")
         ctx = c.controller.start(plan)
         while not ctx.state.terminal and ctx.k < max_steps:
+            clock.enter("control", ctx.state.value)
             rec.set_time(ctx.k, rig.now_s())
             c.controller.step(ctx, rig, c.perceiver, rec)
             rec.set_time(ctx.k, rig.now_s())
@@ -236,16 +269,20 @@ def _run(c: Components, seed: int, max_steps: int, signals: _Signals) -> RunRepo
             fault = f"control: {ctx.fault or 'controller aborted'}"
     except (Exception, Interrupted) as exc:  # every end goes through the safe stop below
         fault = (
-            f"aborted: {exc} during {stage}" if isinstance(exc, Interrupted) else f"{stage}: {exc}"
+            f"aborted: {exc} during {clock.stage}"
+            if isinstance(exc, Interrupted)
+            else f"{clock.stage}: {exc}"
         )
         if ctx is not None and not ctx.state.terminal:
             ctx.fault = fault
             ctx.enter(MillingState.ABORTED)
     finally:
         signals.deferring = True
+        clock.enter("safe_stop")
         sim_s, evaluation, safe_state = _safe_stop(
             rig, rec, fault, c.backend, plan, log, ctx, wall0
         )
+        clock.enter("done")
     states = tuple(ctx.states) if ctx is not None else ()
     return RunReport(
         states=states,
@@ -259,6 +296,7 @@ def _run(c: Components, seed: int, max_steps: int, signals: _Signals) -> RunRepo
         evaluation=evaluation,
         interrupted=signals.first,
         safe_state=safe_state,
+        stage_times=clock.times(),
     )
 
 

@@ -100,3 +100,34 @@ def test_a_fault_does_not_hide_a_damaged_membrane() -> None:
     assert report("control: limit", damaged=True).outcome == "membrane_damage"
     assert report("control: limit", damaged=False).outcome == "aborted"
     assert report(None, damaged=False).outcome == "incomplete"
+
+
+def test_every_stage_is_timed_and_a_timed_recorder_passes_every_call_on() -> None:
+    import dataclasses
+
+    from biomill_plugins.recorders.timed import timed
+
+    reg = Registry.load([DoublesPlugin()], entry_points=False)
+    cfg = resolve(reg, apply_overrides({"task": "square"}, ["recorder.name=list"]))
+    components = build(reg, cfg)
+    recorder, spent = timed(components.recorder)
+    report = run_procedure(dataclasses.replace(components, recorder=recorder), cfg.seed)
+    names = [t.stage for t in report.stage_times]
+    assert names[:8] == [
+        "connect",
+        "prior",
+        "capture",
+        "reconstruction",
+        "segmentation",
+        "registration",
+        "calibration",
+        "trajectory",
+    ]
+    assert "control/S_open" in names and names[-1] == "safe_stop"
+    assert all(t.wall_s >= 0 and t.cpu_s >= 0 for t in report.stage_times)
+    total = sum(t.wall_s for t in report.stage_times)
+    assert 0 < total <= report.wall_seconds + 1e-6
+    # the wrapped recorder got every call, and its time lies within the run's
+    assert ListRecorder.log[-1] == ("close", "")
+    assert any(e == "run/end: completed" for _, e in ListRecorder.log)
+    assert 0 < spent.wall_s < total

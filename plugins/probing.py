@@ -80,12 +80,14 @@ def approach(
     offset_mm: float,
     burr_radius_mm: float,
     settings: ContactSettings,
+    travel_mm: float | None = None,
 ) -> Contact:
     """From r_d + Delta d_c above ``nominal`` along n, move along -n until contact.
 
-    Travel is limited to 2 * offset: a surface that far away is a calibration fault, and the
-    tool never enters the specimen beyond the approach offset.
+    Travel is limited to ``travel_mm`` (default 2 * offset): a surface that far away is a
+    calibration fault, and the tool never enters the specimen beyond the approach offset.
     """
+    travel = 2.0 * offset_mm if travel_mm is None else travel_mm
     if rig.spindle.running:
         raise HardwareFault("contact approach with the spindle running; stop it first")
     n = _unit(normal)
@@ -95,7 +97,7 @@ def approach(
     here = rig.arm.tip().xyz[0]
     rise = here + max(0.0, float((start - here) @ n)) * n
     rig.arm.follow(Points(R, np.vstack([rise, start])), settings.travel_speed_mm_s)
-    found = _descend(rig, start, n, 0.0, 2.0 * offset_mm, settings.step_mm, settings)
+    found = _descend(rig, start, n, 0.0, travel, settings.step_mm, settings)
     if found is not None and settings.fine_step_mm is not None:
         # Back off clear of the surface, then find the contact again in fine steps.
         back = max(0.0, found[0] - settings.fine_backoff_steps * settings.step_mm)
@@ -111,7 +113,7 @@ def approach(
             travel_mm=first_travel,
             force_n=f,
         )
-    raise NoContact(f"no contact within {2.0 * offset_mm:.3f} mm of travel")
+    raise NoContact(f"no contact within {travel:.3f} mm of travel")
 
 
 class NoContact(HardwareFault):

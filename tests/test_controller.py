@@ -726,11 +726,12 @@ def test_a_survey_contact_without_a_surface_is_interpolated_and_many_are_a_fault
 ) -> None:
     import biomill_plugins.controllers.state_adaptive as sa
 
-    real, calls = sa.approach, [0]
+    real, calls, travels = sa.approach, [0], set()
 
     def first_step(miss_every: int) -> ControlContext:
         def approach(*args: Any) -> Any:
             calls[0] += 1
+            travels.add(args[6])
             if calls[0] % miss_every == 0:
                 raise sa.NoContact("no contact within 0.240 mm of travel")
             return real(*args)
@@ -746,6 +747,8 @@ def test_a_survey_contact_without_a_surface_is_interpolated_and_many_are_a_fault
     clean = first_step(10**6)
     survey = calls[0]  # the survey's contacts, all found
     assert survey > 20 and clean.surface_offset_mm is not None
+    # the survey searches as far as the largest surface offset it keeps (0.12 + 0.15 mm)
+    assert len(travels) == 1 and travels.pop() == pytest.approx(0.27)
     # one miss: the run goes on, the offsets interpolated over the gap
     one = first_step(survey // 2)
     assert one.surface_offset_mm is not None and one.fault is None

@@ -529,10 +529,12 @@ class StateAdaptive(MillingController):
                     c.survey_offset_mm,
                     plan.burr_radius_mm,
                     c.contact,
+                    # as far as the largest offset the survey keeps (larger ones are clipped)
+                    c.survey_offset_mm + c.max_surface_offset_mm,
                 )
             except NoContact:
-                # One point farther off than its travel (a steep flank under a high plan) is
-                # interpolated from its neighbours; many mean a calibration fault.
+                # A surface out of reach lies below the plan: interpolating from the touched
+                # neighbours errs shallow. Many misses mean a calibration fault.
                 continue
             found.append(contact.surface_point.xyz[0])
             touched.append(i)

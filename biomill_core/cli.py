@@ -476,6 +476,18 @@ def prior_build(name: str, sets: tuple[str, ...], as_json: bool) -> None:
             click.echo(f"{k:<18} {v}")
 
 
+@cli.command()
+@click.argument("directory", type=click.Path(path_type=Path))
+@click.option(
+    "--out", type=click.Path(dir_okay=False, path_type=Path), help="Default: DIR/report.html."
+)
+def report(directory: Path, out: Path | None) -> None:
+    """An HTML report (rates with intervals, distributions, trials) of a results DIRECTORY."""
+    from biomill_plugins.experiments.report import render
+
+    click.echo(str(render(directory, out)))
+
+
 @cli.group()
 def bench() -> None:
     """Benchmarks that print figures (speed lives here, not in tests)."""

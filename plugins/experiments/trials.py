@@ -16,6 +16,7 @@ from biomill_core import recording
 from biomill_core.config import apply_overrides, resolve
 from biomill_core.registry import Registry
 from biomill_core.runloop import build, run_procedure
+from biomill_plugins.experiments.stats import clopper_pearson
 
 OUTCOMES = ("success", "membrane_damage", "incomplete", "aborted", "error")
 """``error``: the trial raised (a defect, not an outcome of the method); its message is its
@@ -111,13 +112,16 @@ def run_trial(registry: Registry, overrides: Sequence[str], seed: int) -> Trial:
 def summarise(trials: Sequence[Trial]) -> dict[str, Any]:
     """Rates as fractions in [0, 1], means over all trials, and the trials themselves."""
     n = len(trials)
-    rate = {o: sum(t.outcome == o for t in trials) / n if n else 0.0 for o in OUTCOMES}
+    count = {o: sum(t.outcome == o for t in trials) for o in OUTCOMES}
+    rate = {o: count[o] / n if n else 0.0 for o in OUTCOMES}
     return {
         "success_rate": rate["success"],
         "membrane_damage_rate": rate["membrane_damage"],
         "incomplete_rate": rate["incomplete"],
         "aborted_rate": rate["aborted"],
         "error_rate": rate["error"],
+        # 95 % Clopper-Pearson intervals; the unit of sampling is the trial (one specimen)
+        **{f"{o}_ci95": list(clopper_pearson(count[o], n)) for o in OUTCOMES},
         "refinement_iterations_mean": float(np.mean([t.refinement_iterations for t in trials]))
         if n
         else 0.0,
@@ -129,12 +133,14 @@ def summarise(trials: Sequence[Trial]) -> dict[str, Any]:
 
 
 def table(rows: dict[str, dict[str, Any]], title: str) -> str:
-    head = f"{title:<22} {'n':>3} {'success':>8} {'damage':>8} {'incompl.':>8} {'aborted':>8}"
-    head += f" {'iters':>6} {'sim min':>8}"
+    head = f"{title:<22} {'n':>3} {'success [95 % CI]':>17} {'damage':>8} {'incompl.':>8}"
+    head += f" {'aborted':>8} {'iters':>6} {'sim min':>8}"
     lines = [head]
     for name, r in rows.items():
+        lo, hi = r.get("success_ci95", (0.0, 1.0))
+        ci = f"{r['success_rate']:.0%} [{lo:.0%}-{hi:.0%}]"
         lines.append(
-            f"{name:<22} {r['trials']:>3} {r['success_rate']:>8.0%} "
+            f"{name:<22} {r['trials']:>3} {ci:>17} "
             f"{r['membrane_damage_rate']:>8.0%} {r['incomplete_rate']:>8.0%} "
             f"{r['aborted_rate']:>8.0%} {r['refinement_iterations_mean']:>6.2f} "
             f"{r['sim_minutes_mean']:>8.1f}"

@@ -43,6 +43,7 @@ class RdtServer:
         self.seq = 0
         self.faults: dict[str, int] = {}
         self.held: bytes | None = None
+        self.last: bytes | None = None
         self.silent = False
         self.sent = 0
         self._stop = threading.Event()
@@ -58,7 +59,8 @@ class RdtServer:
         self.sock.close()
 
     def inject(self, fault: str, n: int = 1) -> None:
-        """``drop``, ``duplicate``, ``truncate``, ``late`` (sent after the next 3), ``nan``
+        """``drop``, ``duplicate`` (the previous record again instead), ``truncate``, ``late``
+        (sent after the next 3), ``nan``
         (an error status, as RDT's integer counts cannot carry a NaN), for the next n."""
         self.faults[fault] = self.faults.get(fault, 0) + n
 
@@ -108,9 +110,10 @@ class RdtServer:
                 continue
             if self._take("truncate"):
                 pkt = pkt[: len(pkt) // 2]
+            if self._take("duplicate") and self.last is not None:
+                pkt = self.last  # the previous record again, in place of this one
             self._send(pkt)
-            if self._take("duplicate"):
-                self._send(pkt)
+            self.last = pkt
             if self.held is not None:
                 late_after -= 1
                 if late_after <= 0:

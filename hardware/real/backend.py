@@ -1,0 +1,211 @@
+"""The ``real`` backend: a lab's rig composed from its rig file, under the supervisor.
+
+``connect`` validates the rig file and probes every address before opening anything,
+connects each driver and runs its self-check; only when all pass is the supervisor armed and
+the rig handed to the run. Any failure closes what was opened and nothing has moved.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, cast
+
+from biomill_core.component import ComponentSpec
+from biomill_core.errors import BiomillError, ConfigError, HardwareFault, InputError
+from biomill_core.hookspecs import hookimpl
+from biomill_core.interfaces import (
+    Arm,
+    Backend,
+    ForceTorqueSensor,
+    Rig,
+    Spindle,
+    StereoCamera,
+)
+from biomill_core.values import StereoCalibration, StereoPair, Wrench
+from biomill_hardware.real.arm_stream import StreamingArm
+from biomill_hardware.real.camera import OpenCvStereo
+from biomill_hardware.real.common import RigClock
+from biomill_hardware.real.netft import NetFtSensor
+from biomill_hardware.real.rig_file import Driver, RigFile, describe_drivers, load_rig, probe
+from biomill_hardware.real.ros2_arm import Ros2Arm
+from biomill_hardware.real.spindle_serial import SerialSpindle
+from biomill_hardware.real.supervisor import Supervisor
+from biomill_hardware.real.ur_rtde_arm import UrRtdeArm
+
+FACTORIES: dict[tuple[str, str], Any] = {
+    ("force_torque", "netft"): NetFtSensor,
+    ("camera", "opencv"): OpenCvStereo,
+    ("arm", "ros2"): Ros2Arm,
+    ("arm", "ur_rtde"): UrRtdeArm,
+    ("spindle", "serial"): SerialSpindle,
+}
+CONNECT_ORDER = ("force_torque", "spindle", "camera", "arm")
+
+
+def open_driver(d: Driver, clock: RigClock) -> Any:
+    factory = FACTORIES[(d.role, d.name)]
+    return factory(d.config) if d.role == "spindle" else factory(d.config, clock)
+
+
+class _BeatingForceTorque(ForceTorqueSensor):
+    """The F/T as the run sees it: every read is a heartbeat of the control loop."""
+
+    def __init__(self, sensor: NetFtSensor, supervisor: Supervisor) -> None:
+        self._sensor, self._supervisor = sensor, supervisor
+
+    def read(self) -> Wrench:
+        self._supervisor.beat()
+        return self._sensor.read()
+
+    def stream(self, since_s: float) -> list[Wrench]:
+        self._supervisor.beat()
+        return self._sensor.stream(since_s)
+
+
+class _SupervisedSpindle(Spindle):
+    def __init__(self, spindle: SerialSpindle, supervisor: Supervisor) -> None:
+        self._spindle, self._supervisor = spindle, supervisor
+
+    def set_running(self, on: bool) -> None:
+        self._supervisor.set_spindle(on)
+
+    @property
+    def running(self) -> bool:
+        return self._spindle.running
+
+
+class _SupervisedCamera(StereoCamera):
+    """A camera that stops delivering frames trips the supervisor: the run cannot see."""
+
+    def __init__(self, camera: OpenCvStereo, supervisor: Supervisor) -> None:
+        self._camera, self._supervisor = camera, supervisor
+
+    def capture(self) -> StereoPair:
+        self._supervisor.beat()
+        try:
+            return self._camera.capture()
+        except HardwareFault as exc:
+            self._supervisor.trip("camera", str(exc))
+            raise
+
+    def calibration(self) -> StereoCalibration:
+        return self._camera.calibration()
+
+
+class RealRig(Rig):
+    """The connected drivers under the supervisor. After a trip the arm is halted for good:
+    ``retract`` then raises, and the tool stays where the supervisor's back-off put it."""
+
+    def __init__(self, rig: RigFile, drivers: dict[str, Any], clock: RigClock) -> None:
+        self.rig_file = rig
+        self.drivers = drivers
+        self._clock = clock
+        self._arm = cast(StreamingArm, drivers["arm"])
+        self.supervisor = Supervisor(
+            rig.supervisor, drivers["force_torque"], self._arm, drivers["spindle"], clock
+        )
+        self._arm.guard = self.supervisor.guard
+        self._ft = _BeatingForceTorque(drivers["force_torque"], self.supervisor)
+        self._spindle = _SupervisedSpindle(drivers["spindle"], self.supervisor)
+        self._camera = _SupervisedCamera(drivers["camera"], self.supervisor)
+        self._closed = False
+
+    @property
+    def arm(self) -> Arm:
+        return self._arm
+
+    @property
+    def force_torque(self) -> ForceTorqueSensor:
+        return self._ft
+
+    @property
+    def camera(self) -> StereoCamera:
+        return self._camera
+
+    @property
+    def spindle(self) -> Spindle:
+        return self._spindle
+
+    def now_s(self) -> float:
+        return self._clock.now()
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        self.supervisor.stop()
+        with contextlib.suppress(Exception):  # the supervisor has tried already on a trip
+            self.drivers["spindle"].set_running(False)
+        close_all(self.drivers)
+
+
+def close_all(drivers: dict[str, Any]) -> None:
+    for role in reversed(CONNECT_ORDER):
+        d = drivers.get(role)
+        if d is not None:
+            with contextlib.suppress(Exception):
+                d.close()
+
+
+def connect_rig(rig: RigFile) -> RealRig:
+    """Probe, connect and self-check every driver, tare the F/T, arm the supervisor."""
+    probe(rig)
+    clock = RigClock()
+    drivers: dict[str, Any] = {}
+    role = CONNECT_ORDER[0]
+    try:
+        for role in CONNECT_ORDER:
+            d = open_driver(rig.drivers[role], clock)
+            drivers[role] = d
+            d.connect()
+            d.self_check()
+        role = "force_torque"
+        drivers[role].tare()
+    except BiomillError as exc:
+        close_all(drivers)
+        raise HardwareFault(
+            f"rig self-check failed at [{role}]: {exc}; nothing has moved"
+        ) from None
+    real = RealRig(rig, drivers, clock)
+    real.supervisor.armed = True
+    real.supervisor.start()
+    return real
+
+
+@dataclass(frozen=True)
+class RealConfig:
+    """``rig``: the lab's rig file (``biomill run ... --rig rig.toml``)."""
+
+    rig: str = ""
+
+
+class RealBackend(Backend):
+    def __init__(self, config: RealConfig) -> None:
+        self.config = config
+
+    def connect(self, specimen: str, seed: int) -> Rig:
+        """The rig as mounted: ``seed`` names nothing on a real rig (it is recorded)."""
+        if not self.config.rig:
+            raise ConfigError("backend 'real' needs a rig file: --rig rig.toml (docs/hardware.md)")
+        rig = load_rig(Path(self.config.rig))
+        if rig.specimen != specimen:
+            raise InputError(
+                f"rig file {self.config.rig!r} has a {rig.specimen!r} mounted; the task "
+                f"needs {specimen!r}"
+            )
+        return connect_rig(rig)
+
+
+@hookimpl
+def biomill_components() -> list[ComponentSpec[Any, Any]]:
+    return [
+        ComponentSpec(
+            Backend,
+            "real",
+            RealBackend,
+            RealConfig,
+            f"A lab's rig from its rig.toml, under a safety supervisor; {describe_drivers()}.",
+        )
+    ]

@@ -81,6 +81,9 @@ def plugins(as_json: bool) -> None:
 @click.argument("task")
 @click.option("--shape", help="The task's window shape (sets task.shape).")
 @click.option("--backend", help="Backend name (sets backend.name); default mujoco.")
+@click.option(
+    "--rig", type=click.Path(dir_okay=False), help="A real rig's rig.toml (backend real)."
+)
 @click.option("--seed", type=int, help="Specimen seed.")
 @click.option("--record", type=click.Path(dir_okay=False), help="Write a Rerun .rrd here.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing --record file.")
@@ -97,6 +100,7 @@ def run(
     task: str,
     shape: str | None,
     backend: str | None,
+    rig: str | None,
     seed: int | None,
     record: str | None,
     overwrite: bool,
@@ -111,8 +115,10 @@ def run(
     overrides = [f"task.name={task}"]
     if shape is not None:
         overrides.append(f"task.shape={shape}")
-    if backend is not None:
-        overrides.append(f"backend.name={backend}")
+    if backend is not None or rig is not None:
+        overrides.append(f"backend.name={backend or 'real'}")
+    if rig is not None:
+        overrides.append(f"backend.rig={json.dumps(rig)}")
     if seed is not None:
         overrides.append(f"seed={seed}")
     if live and record is None:
@@ -587,6 +593,41 @@ def sim_ligament(kind: str, as_json: bool) -> None:
     from biomill_hardware.material.ligament_fem import ligament_table
 
     _show(ligament_table("mouse" if kind == "mouse" else "egg"), as_json)
+
+
+@cli.group()
+def rig() -> None:
+    """A real rig (docs/hardware.md)."""
+
+
+@rig.command("check")
+@click.argument("rig_file", metavar="RIG_TOML", type=click.Path(dir_okay=False))
+def rig_check(rig_file: str) -> None:
+    """Walk through each device: connect, read, tare, jog 0.1 mm, spindle pulse."""
+    from biomill_hardware.real.check import check_rig
+
+    if not check_rig(Path(rig_file), click.echo):
+        raise SystemExit(1)
+
+
+@rig.command("calibrate-camera")
+@click.argument("rig_file", metavar="RIG_TOML", type=click.Path(dir_okay=False))
+@click.option("--out", type=click.Path(dir_okay=False), required=True, help="FileStorage YAML.")
+@click.option("--pairs", type=click.IntRange(8, 200), default=20, show_default=True)
+@click.option("--interval-s", type=click.FloatRange(0.0, 60.0), default=2.0, show_default=True)
+@click.option("--cols", type=click.IntRange(3, 50), default=9, show_default=True)
+@click.option("--rows", type=click.IntRange(3, 50), default=6, show_default=True)
+@click.option("--square-mm", type=click.FloatRange(0.01, 100.0), default=2.0, show_default=True)
+def rig_calibrate_camera(
+    rig_file: str, out: str, pairs: int, interval_s: float, cols: int, rows: int, square_mm: float
+) -> None:
+    """The checkerboard stereo calibration on the rig's camera (move the board between
+    pairs); the rig file's [camera] calibration then names OUT."""
+    from biomill_hardware.real.calibrate import Board, calibrate_camera
+    from biomill_hardware.real.rig_file import load_rig
+
+    camera = load_rig(Path(rig_file)).drivers["camera"].config
+    calibrate_camera(camera, Path(out), Board(cols, rows, square_mm), pairs, interval_s, click.echo)
 
 
 def _show(result: Any, as_json: bool) -> None:

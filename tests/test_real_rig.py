@@ -83,7 +83,9 @@ def test_an_unreachable_address_is_refused_before_anything_connects(tmp_path: Pa
 
 def test_the_backend_refuses_a_rig_without_the_task_specimen(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="needs a rig file"):
-        RealBackend(RealConfig()).connect("egg", 0)
+        RealBackend(RealConfig())
+    with pytest.raises(ConfigError, match=r"rig file .* does not exist"):
+        RealBackend(RealConfig(str(tmp_path / "none.toml")))
     mounted = "has a 'egg' mounted; the task needs 'mouse'"
     with loopback_rig(tmp_path, frames=2) as peers, pytest.raises(InputError, match=mounted):
         RealBackend(RealConfig(str(peers.rig_toml))).connect("mouse", 0)

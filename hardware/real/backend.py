@@ -182,14 +182,21 @@ class RealConfig:
 
 
 class RealBackend(Backend):
+    """Built with its rig file read and validated, so a bad one is refused with the run's
+    other configuration mistakes, before the run starts."""
+
     def __init__(self, config: RealConfig) -> None:
+        if not config.rig:
+            raise ConfigError("backend 'real' needs a rig file: --rig rig.toml (docs/hardware.md)")
         self.config = config
+        try:
+            self.rig = load_rig(Path(config.rig))
+        except InputError as exc:  # a missing file is a usage mistake here
+            raise ConfigError(str(exc).replace("config file", "rig file")) from None
 
     def connect(self, specimen: str, seed: int) -> Rig:
         """The rig as mounted: ``seed`` names nothing on a real rig (it is recorded)."""
-        if not self.config.rig:
-            raise ConfigError("backend 'real' needs a rig file: --rig rig.toml (docs/hardware.md)")
-        rig = load_rig(Path(self.config.rig))
+        rig = self.rig
         if rig.specimen != specimen:
             raise InputError(
                 f"rig file {self.config.rig!r} has a {rig.specimen!r} mounted; the task "

@@ -1,10 +1,14 @@
-"""Task "cochleostomy": a small round opening through the promontory's bone to the endosteum.
+"""Task "cochleostomy": a hole drilled through the promontory's bone to the endosteum.
 
-The opening is centred on the prior's ``cochleostomy_site`` (inferior of the round window),
-with u pointing from the round window towards the site. The bone there is a few tenths of a
-millimetre over fluid, so breakthrough is sensed passively from the milling thrust
-(``force_breakthrough``, Coulson et al. 2008); ``relative_stiffness`` (active probing) is the
-alternative.
+A drilling task, not a contour: the burr (1 mm across) plunges along its axis at the prior's
+``cochleostomy_site`` (inferior of the round window) until the cap of bone under it gives
+way, leaving the endosteum exposed and intact. T = {P, D_P} carries the opening's rim (a
+circle of ``diameter_mm`` about the site, u from the round window towards it): its centroid
+is the entry, its normal the site's (the axis must pass the access), D_P the prior's bone
+thickness there. The drill controllers (plugins/controllers/drill.py) drill in layers that
+shrink as the cap thins and sense breakthrough passively from the force and torque
+transients (``force_breakthrough``, Coulson et al. 2008) or actively by the cap's stiffness
+(``reference_stiffness``).
 
 The microscope sees the whole promontory patch, so ``patch_centre`` registers it by its
 summit (the prior's ``promontory_apex``), not by the centre of view; the dome's yaw comes
@@ -28,7 +32,7 @@ from biomill_tasks import contour
 @dataclass(frozen=True)
 class CochleostomyConfig:
     shape: Literal["circle"] = "circle"
-    diameter_mm: float = 1.0  # cochleostomies are 0.5-1.0 mm across
+    diameter_mm: float = 1.0  # cochleostomies are 0.5-1.0 mm across; the burr's is 1.0
     points: int = contour.N_POINTS
 
     def __post_init__(self) -> None:
@@ -60,7 +64,7 @@ class Cochleostomy(Task):
             "calibrator": "hybrid",
             "trajectory": "open_loop_spline",
             "perceiver": "force_breakthrough",
-            "controller": "state_adaptive",
+            "controller": "state_adaptive_drill",
         }
 
     def constraint(self, anatomy: Anatomy) -> TaskConstraint:
@@ -80,6 +84,6 @@ def biomill_components() -> list[ComponentSpec[Any, Any]]:
             "cochleostomy",
             Cochleostomy,
             CochleostomyConfig,
-            "Cochleostomy: a 0.5-1.0 mm round opening on the promontory, by force breakthrough.",
+            "Cochleostomy: drill through the promontory along an axis to the endosteum.",
         )
     ]

@@ -166,35 +166,35 @@ def test_pose_is_used_for_the_force_direction() -> None:
 # ---------------------------------------------------------------- passive: force breakthrough
 
 
-def _samples(thrust: dict[int, list[float]]) -> list[MillingSample]:
-    """Thrust (N) by path point over passes -> samples; pressing reads -f_z in {Tool}."""
-    return [
-        MillingSample(i, k, Wrench(np.array([0.0, 0.0, -f]), np.zeros(3), float(k)))
-        for i, fs in thrust.items()
-        for k, f in enumerate(fs)
-    ]
+def _samples(passes: list[tuple[list[float], list[float]]]) -> list[MillingSample]:
+    """(thrust N, torque N mm) series of one location's drilling passes -> samples; pressing
+    reads -f_z in {Tool}, the spindle's load m_z."""
+    out = []
+    for k, (fs, ts) in enumerate(passes):
+        for j, (f, t) in enumerate(zip(fs, ts, strict=True)):
+            w = Wrench(np.array([0.0, 0.0, -f]), np.array([0.0, 0.0, t]), k + 0.01 * j)
+            out.append(MillingSample(0, k, w))
+    return out
 
 
 def test_force_breakthrough_by_hand() -> None:
-    perc = ForceBreakthrough(ForceBreakthroughConfig(drop_full=0.2, sigma_f=0.0))
+    perc = ForceBreakthrough(ForceBreakthroughConfig(drop_full=0.5, smooth_samples=1))
     assert not perc.needs_probes
-    est = perc.estimate(
-        [],
-        _samples(
-            {
-                3: [1.0, 1.5, 2.0],  # still growing: intact
-                7: [1.0, 2.0, 1.8],  # 10 % below its peak: half a breakthrough
-                9: [1.0, 2.0, 0.5],  # 75 % below: through
-                12: [0.01, 0.02],  # never engaged: no evidence
-                15: [1.2],  # one pass: no evidence
-            }
-        ),
-    )
-    assert est.path_indices.tolist() == [3, 7, 9, 12, 15]
-    np.testing.assert_allclose(est.gamma_i, [0.0, 0.5, 1.0, 0.0, 0.0])
-    assert est.gamma_trans == pytest.approx(0.3)
-    spread = np.sum((est.gamma_i - 0.3) ** 2) / 4
-    assert est.sigma_b == pytest.approx(np.sqrt(spread))
+    rising = ([0.0, 0.4, 0.8, 0.8], [0.0, 0.1, 0.2, 0.2])
+
+    def gamma(last: tuple[list[float], list[float]]) -> float:
+        return perc.estimate([], _samples([rising, last])).gamma_trans
+
+    # thrust and torque collapse together: a full breakthrough
+    assert gamma(([0.8, 0.8, 0.1, 0.0], [0.2, 0.2, 0.02, 0.0])) == pytest.approx(1.0)
+    # thrust falls by a quarter with the torque: half of drop_full
+    assert gamma(([0.8, 0.8, 0.6, 0.6], [0.2, 0.2, 0.15, 0.15])) == pytest.approx(0.5)
+    # thrust alone falls (a softer stretch of bone, torque holding): no evidence
+    assert gamma(([0.8, 0.8, 0.1, 0.1], [0.2, 0.2, 0.2, 0.2])) == pytest.approx(0.0)
+    # nothing engages after a pass that ended engaged: the cap broke between the passes
+    assert gamma(([0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0])) == pytest.approx(1.0)
+    # a first pass that only rises
+    assert perc.estimate([], _samples([rising])).gamma_trans == pytest.approx(0.0)
 
 
 def test_force_breakthrough_needs_milling_samples() -> None:

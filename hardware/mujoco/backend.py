@@ -60,6 +60,7 @@ from biomill_core.values import (
     Wrench,
 )
 from biomill_hardware.material import Workpiece, ft_noise
+from biomill_hardware.material.drilling import DrillingWorkpiece
 from biomill_hardware.mujoco import visual
 from biomill_hardware.mujoco.fixtures import add_fixtures
 from biomill_hardware.mujoco.robot import (
@@ -180,6 +181,7 @@ class _Engine:
         self.z_clear_mm = float(np.max(truth.outer_z_mm)) + 0.01
         self.spinning = False
         self.force_r = np.zeros(3)
+        self.torque_nmm = 0.0  # the spindle's load about the drill axis (drilling.py)
         self.surface_dirty = False
         self.closed = False
         # Start at the safe position above the workspace centre, at rest.
@@ -229,17 +231,22 @@ class _Engine:
         x[3] = a[1] * f[2] - a[2] * f[1]  # moment of the burr force about the drill's CoM
         x[4] = a[2] * f[0] - a[0] * f[2]
         x[5] = a[0] * f[1] - a[1] * f[0]
+        if self.torque_nmm:
+            x[3:6] += -1e-3 * self.torque_nmm * self.data.site_xmat[self.burr].reshape(3, 3)[:, 2]
 
     def _interact(self, p0_r: FloatArray, p1_r: FloatArray) -> None:
         """Material response to the burr's sweep p0 -> p1 (mm, {R}); sets the burr force."""
         p0 = (p0_r - self.t_sr) @ self.r_sr
         p1 = (p1_r - self.t_sr) @ self.r_sr
         r_mm = BURR_RADIUS_M * 1000.0
+        self.torque_nmm = 0.0
         if min(p0[2], p1[2]) - r_mm > self.z_clear_mm:
             self.force_r = np.zeros(3)
             return
         if self.spinning:
-            f_s = _cut_force(self.material.mill(p0, p1, r_mm, True))
+            cut = self.material.mill(p0, p1, r_mm, True)
+            f_s = _cut_force(cut)
+            self.torque_nmm = float(getattr(cut, "torque_nmm", 0.0))
             self.surface_dirty = True
         else:
             f_s = self._probe_equilibrium(p1, r_mm)
@@ -549,7 +556,12 @@ class MujocoRig(Rig, Telemetry):
         microscope: bool = True,
     ) -> None:
         if material is None:
-            material = Workpiece(truth)
+            # the cochlea is drilled along an axis (its cap's mechanics, drilling.py)
+            material = (
+                DrillingWorkpiece(truth, control_dt_s=config.control_dt_s)
+                if truth.kind == "cochlea"
+                else Workpiece(truth)
+            )
         handles_box: list[Any] = []
         # the rig's objective and the specimen's holder: contact-free, unrendered geoms
         # (fixtures.py), so the physics and the images are those of a scene without them

@@ -163,6 +163,16 @@ def run(
         raise SystemExit(1)
 
 
+DEMOS: dict[str, tuple[str, tuple[str, ...]]] = {
+    "eggshell": (
+        "eggshell window r = 3 mm",
+        ("task.name=eggshell", "task.shape=circle", "task.radius_mm=3.0"),
+    ),
+    "cochleostomy": ("cochleostomy drilled to the endosteum", ("task.name=cochleostomy",)),
+}
+"""What ``biomill demo --task`` runs: a title and the run's overrides."""
+
+
 @cli.command()
 @click.option("--seed", type=int, default=0, show_default=True, help="Specimen seed.")
 @click.option(
@@ -172,14 +182,22 @@ def run(
     "$BIOMILL_RUNS).",
 )
 @click.option("--json", "as_json", is_flag=True, help="Print the run's result as JSON.")
-def demo(seed: int, record: str | None, as_json: bool) -> None:
-    """The main job: one eggshell window (r = 3 mm), autonomously, recorded to Rerun."""
+@click.option(
+    "--task",
+    type=click.Choice(sorted(DEMOS)),
+    default="eggshell",
+    show_default=True,
+    help="Which procedure.",
+)
+def demo(seed: int, record: str | None, as_json: bool, task: str) -> None:
+    """The main job: one eggshell window (r = 3 mm), autonomously, recorded to Rerun
+    (``--task cochleostomy``: a cochleostomy drilled to the endosteum)."""
     registry = _registry()
     if record is None:
-        record = str(new_run_path("eggshell", seed))
-    cfg = _demo_config(registry, seed, record)
+        record = str(new_run_path(task, seed))
+    cfg = _demo_config(registry, seed, record, task)
     if not as_json:
-        click.echo(f"biomill demo: eggshell window r = 3 mm on simulated egg {seed}")
+        click.echo(f"biomill demo: {DEMOS[task][0]} on simulated specimen {seed}")
         for role, choice in cfg.components.items():
             click.echo(f"  {role:<14} {choice.name}")
     report = run_procedure(_described(registry, cfg), cfg.seed)
@@ -209,11 +227,9 @@ def demo(seed: int, record: str | None, as_json: bool) -> None:
         raise SystemExit(128 + report.interrupted)
 
 
-def _demo_config(registry: Registry, seed: int, record: str) -> RunConfig:
+def _demo_config(registry: Registry, seed: int, record: str, task: str = "eggshell") -> RunConfig:
     overrides = [
-        "task.name=eggshell",
-        "task.shape=circle",
-        "task.radius_mm=3.0",
+        *DEMOS[task][1],
         f"seed={seed}",
         "recorder.name=rerun",
         f"recorder.path={json.dumps(record)}",

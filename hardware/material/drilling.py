@@ -267,6 +267,13 @@ class DrillingWorkpiece(Workpiece):
 
     # ------------------------------------------------------------ outcome
 
+    @property
+    def opened(self) -> bool:
+        """Whether the bone under the burr is open anywhere (broken out or milled through)."""
+        return self._breaks > 0 or bool(
+            self._axis is not None and self.exposure(self._axis)[0] > 0.0
+        )
+
     def exposure(self, centre_xy: FloatArray) -> tuple[float, float]:
         """(widest open disc over the endosteum near ``centre_xy`` in mm, its centre's
         distance from ``centre_xy``)."""

@@ -8,7 +8,8 @@ measured along the axis from the contact the still burr makes at the entry.
 ``state_adaptive_drill`` (Sec. V's machine, one location on the axis):
 
 S_open  drill (spindle on) in ``open_layer_mm`` layers at ``open_feed_mm_s`` to D_P - Delta d_p
-        (D_P the prior's thickness at the site); then S_perc
+        (D_P the prior's thickness at the site, Delta d_p = ``margin_mm``, both in thickness,
+        along the axis over the cosine of its tilt); then S_perc
 S_perc  passive perceiver: the F/T samples of the layers while they fed (Coulson's transients;
         from the second refinement on: the first settles the thrust at the slower feed);
         active: the spindle stops and the still burr probes the hole's floor (the cap's
@@ -50,6 +51,8 @@ class DrillAxis:
     entry: FloatArray
     direction: FloatArray
     prior_mm: float
+    per_thickness: float = 1.0
+    """Axial length per unit of bone thickness (1 / cos of the axis' tilt)."""
 
     def centre(self, depth_mm: float, burr_radius_mm: float) -> FloatArray:
         """The burr centre whose lowest point lies ``depth_mm`` past the entry."""
@@ -82,8 +85,8 @@ def find_axis(
     r = plan.burr_radius_mm
     contact = approach(rig, Points(R, centroid[None]), Directions(R, -d[None]), 0.3, r, settings)
     entry = contact.burr_centre.xyz[0] + r * d
-    prior = float(np.mean(plan.thickness.depths_mm)) / max(float(-d @ n), 1e-3)
-    return DrillAxis(entry, d, prior)
+    per = 1.0 / max(float(-d @ n), 1e-3)
+    return DrillAxis(entry, d, float(np.mean(plan.thickness.depths_mm)) * per, per)
 
 
 def drill_to(
@@ -115,7 +118,8 @@ class DrillConfig:
     gamma_th: Annotated[float, Gt(0.0), Le(1.0)] = 0.5
     open_feed_mm_s: Annotated[float, Gt(0.0), Le(1.0)] = 0.1
     open_layer_mm: Annotated[float, Gt(0.0), Le(0.5)] = 0.1
-    margin_mm: Annotated[float, Ge(0.0), Le(0.5)] = 0.15
+    # 3 sd of the site's thickness over cochlea seeds 2000-2039 (0.06 mm), in thickness
+    margin_mm: Annotated[float, Ge(0.0), Le(0.5)] = 0.2
     refine_feed_mm_s: Annotated[float, Gt(0.0), Le(1.0)] = 0.005
     refine_fraction: Annotated[float, Gt(0.0), Le(1.0)] = 0.25
     min_layer_mm: Annotated[float, Gt(0.0), Le(0.1)] = 0.005
@@ -161,7 +165,7 @@ class StateAdaptiveDrill(MillingController):
         d = float(context.depth_mm[0])
         context.k += 1
         if context.state is MillingState.OPEN:
-            target = max(ax.prior_mm - c.margin_mm, 0.0)
+            target = max(ax.prior_mm - c.margin_mm * ax.per_thickness, 0.0)
             nxt = min(d + c.open_layer_mm, target)
             drill_to(rig, ax.centre(nxt, r), c.open_feed_mm_s, c.max_drilling_force_n)
             context.depth_mm = np.full_like(context.depth_mm, nxt)

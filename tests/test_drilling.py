@@ -1,0 +1,100 @@
+"""The cochleostomy's drilling mechanics (hardware/material/drilling.py) and one drilled run."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from biomill_core.registry import Registry
+from biomill_hardware.material import ligament
+from biomill_hardware.material.drilling import DrillingWorkpiece
+from biomill_hardware.material.params import draw_material
+from biomill_hardware.specimens.common import flat_plate
+
+R_MM, T_MM, DT_S = 0.5, 0.3, 0.01
+
+
+@pytest.fixture(scope="module")
+def registry() -> Registry:
+    return Registry.load()
+
+
+def plate(strength_mpa: float = 200.0) -> DrillingWorkpiece:
+    m = draw_material("cochlea", np.random.default_rng(0), T_MM, 5.0)
+    m = replace(m, strength_mpa=strength_mpa, pressure_cv=1e-6)
+    return DrillingWorkpiece(flat_plate("cochlea", 1.5, T_MM, m), m, control_dt_s=DT_S)
+
+
+def plunge(wp: DrillingWorkpiece, feed_mm_s: float, depth_mm: float) -> list[tuple[float, ...]]:
+    """A rigidly held burr fed straight down; per period (thrust, torque, cap, breaks)."""
+    z = R_MM + 0.005
+    out = []
+    while z - R_MM > -depth_mm:
+        p0, z = np.array([0.0, 0.0, z]), z - feed_mm_s * DT_S
+        cut = wp.mill(p0, np.array([0.0, 0.0, z]), R_MM, True)
+        t = wp.cap_state(np.zeros(2))[2]
+        out.append((float(cut.force_n[2]), float(getattr(cut, "torque_nmm", 0.0)), t, wp._breaks))
+    return out
+
+
+def test_thrust_rises_with_feed_and_the_cap_breaks_before_it_is_milled_through() -> None:
+    slow = plunge(plate(), 0.01, 0.2)
+    fast = plunge(plate(), 0.04, 0.2)
+    # thrust ~ feed^0.5 at the same depth (the contact disc saturates past r... here 0.2 mm)
+    assert fast[-1][0] / slow[-1][0] == pytest.approx(2.0, rel=0.05)
+    assert slow[-1][1] > 0.0  # the spindle's load
+    rows = plunge(plate(), 0.02, 0.35)
+    broke = next(i for i, r in enumerate(rows) if r[3] > 0)
+    f_peak = max(r[0] for r in rows[:broke])
+    t_before = rows[broke - 1][2]
+    assert 0.0 < t_before < 0.1  # a thin cap, not yet milled to the tolerance, gives way
+    # at the thrust the reduced ligament mechanics break it at (the disc clamped at r)
+    wp = plate()
+    f_break = float(ligament.breaking_load_n(200.0, R_MM, t_before, T_MM - 0.005))
+    assert rows[broke][0] == pytest.approx(f_break, rel=0.15)
+    assert f_peak < 1.5 * f_break
+    # then thrust and torque collapse: the transient a sensor sees
+    assert rows[broke + 5][0] < 0.1 * f_peak and rows[broke + 5][1] < 0.1 * rows[broke - 1][1]
+    assert wp.cap_stiffness(np.zeros(2)) > 0.0
+
+
+def test_drilling_on_past_the_break_cuts_the_endosteum_and_a_held_burr_does_not() -> None:
+    wp = plate()
+    plunge(wp, 0.02, 0.35)  # 50 um past the inner surface
+    ev = wp.evaluate(np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]]))
+    assert ev.outcome == "membrane_damage" and ev.max_overcut_mm > 0.04
+    wp = plate()
+    rows = plunge(wp, 0.02, 0.3)
+    first = next(i for i, r in enumerate(rows) if r[3] > 0)
+    wp = plate()
+    plunge(wp, 0.02, 0.3 - 0.02 * DT_S * (len(rows) - first) + 0.002)
+    ev = wp.evaluate(np.zeros((4, 2)) + 0.1 * np.eye(4, 2))
+    assert ev.outcome == "success" and ev.exposed_mm >= 0.5 and not ev.membrane_damage
+
+
+def test_the_cap_softens_as_it_thins_and_a_still_burr_can_break_it() -> None:
+    wp = plate()
+    k = []
+    for floor in (-0.1, -0.2, -0.27, -0.29):
+        wp.carve(np.hypot(*np.meshgrid(wp._x, wp._y)) < 0.4, floor)
+        k.append(wp.cap_stiffness(np.zeros(2)))
+    assert k == sorted(k, reverse=True) and k[-1] < 0.6 * k[0]
+    # pressing a 5 um cap still: the probe's force stays below its breaking load or breaks it
+    load = wp.cap_breaking_load(np.zeros(2), R_MM)
+    forces = [wp.probe(np.array([0.0, 0.0, -0.29 + R_MM - d]), R_MM)[2] for d in (1e-4, 1e-3, 1e-2)]
+    assert forces[0] < load and wp._breaks == 1 and forces[-1] == 0.0
+
+
+@pytest.mark.slow
+def test_a_drilled_cochleostomy_end_to_end(registry: Registry) -> None:
+    from biomill_plugins.experiments.trials import run_trial
+
+    sets = ("task.name=cochleostomy", "recorder.name=null", "calibrator.name=oracle_calibrator")
+    trial = run_trial(registry, sets, 3001)  # a development seed
+    assert trial.fault is None and trial.states[-1] == "S_term"
+    assert trial.refinement_iterations >= 2 and trial.evaluation is not None
+    ev = trial.evaluation
+    assert ev["outcome"] == trial.outcome
+    assert (ev["exposed_mm"] >= 0.5) == ev["detachable"]

@@ -276,12 +276,30 @@ def test_all_penetrated_with_high_uncertainty_stops_for_the_operator() -> None:
     assert ctx.fault is not None and "every location is penetrated" in ctx.fault
 
 
-def test_depth_never_exceeds_prior_plus_margin_without_evidence() -> None:
-    thick = np.full(N, 1.0)  # far thicker than the prior: probing never shows support loss
-    rig = ShellRig(_plan().surface_path.points.xyz, thick)
-    states = _run(rig, StateAdaptiveConfig(max_over_prior_mm=0.1))
-    assert states[-1] is MillingState.ABORTED
-    assert rig.milled.max() <= 0.30 + 0.1 + 1e-9
+def _run_ctx(rig: ShellRig, cfg: StateAdaptiveConfig, plan: MillingPlan) -> ControlContext:
+    cfg = dataclasses.replace(cfg, probe_depth_mm=0.03, probe_step_mm=0.002)
+    ctl = StateAdaptive(cfg)
+    ctx = ctl.start(plan)
+    while not ctx.state.terminal and ctx.k < 200:
+        ctl.step(ctx, rig, RelativeStiffness(RelativeConfig()), NullRecorder(NoConfig()))
+    return ctx
+
+
+@pytest.mark.parametrize("plan_error_mm", [0.0, 0.05])
+def test_depth_never_exceeds_prior_plus_margin_below_the_touched_surface(
+    plan_error_mm: float,
+) -> None:
+    # The bone is far thicker than the prior: probing never shows support loss. The plan
+    # lies up to plan_error_mm above the true surface (z = 0), which the survey touches.
+    plan = _plan(surface_error_mm=plan_error_mm)
+    rig = ShellRig(plan.surface_path.points.xyz, np.full(N, 1.0))
+    ctx = _run_ctx(rig, StateAdaptiveConfig(max_over_prior_mm=0.1, refine_step_mm=0.02), plan)
+    assert ctx.state is MillingState.ABORTED
+    assert ctx.fault is not None and "would exceed D_P + 0.1 mm" in ctx.fault
+    assert rig.milled.max() <= 0.30 + 0.1 + 0.005  # the survey's contact resolution
+    # where the plan lies highest the burr still reaches the limit below the bone it touched
+    high = np.cos(3 * np.linspace(0, 2 * np.pi, N, endpoint=False)) > 0.9
+    assert rig.milled[high].min() >= 0.30 + 0.1 - 0.02 - 0.005
 
 
 def test_nan_in_the_force_stream_is_a_fault() -> None:

@@ -130,7 +130,7 @@ def run(
         if live:
             overrides.append("recorder.live=true")
     cfg = resolve(registry, apply_overrides(raw, [*overrides, *sets]))
-    report = run_procedure(_described(registry, cfg), cfg.seed)
+    report = run_procedure(_described(registry, cfg), cfg.seed, progress=True)
     result = {
         "config": resolved_config(cfg),
         "task": cfg.task.name,
@@ -200,7 +200,7 @@ def demo(seed: int, record: str | None, as_json: bool, task: str) -> None:
         click.echo(f"biomill demo: {DEMOS[task][0]} on simulated specimen {seed}")
         for role, choice in cfg.components.items():
             click.echo(f"  {role:<14} {choice.name}")
-    report = run_procedure(_described(registry, cfg), cfg.seed)
+    report = run_procedure(_described(registry, cfg), cfg.seed, progress=True)
     states = [s.value for s in report.states]
     result = {
         "outcome": report.outcome,

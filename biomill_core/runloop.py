@@ -16,6 +16,8 @@ from datetime import UTC, datetime
 from types import FrameType
 from typing import Any
 
+from tqdm import tqdm
+
 from biomill_core import __version__, recording
 from biomill_core.config import ROLES, RunConfig
 from biomill_core.context import ControlContext, MillingState
@@ -55,19 +57,31 @@ class StageTime:
 
 
 class _Clock:
-    """Charges the time since the last mark to the stage (and sub-stage) being run."""
+    """Charges the time since the last mark to the stage (and sub-stage) being run, and
+    shows it on a progress bar when asked (stderr, a terminal only)."""
 
-    def __init__(self) -> None:
+    def __init__(self, progress: bool) -> None:
         self.stage, self._sub = "connect", ""
         self._mark = (time.perf_counter(), time.process_time())
         self._spent: dict[str, tuple[float, float]] = {}
+        # disable=None: shown only where stderr is a terminal
+        self._bar = tqdm(
+            desc="connect",
+            bar_format="{desc} {elapsed}{postfix}",
+            disable=None if progress else True,
+        )
 
-    def enter(self, stage: str, sub: str = "") -> None:
+    def enter(self, stage: str, sub: str = "", status: str = "") -> None:
         wall, cpu = time.perf_counter(), time.process_time()
         key = f"{self.stage}/{self._sub}" if self._sub else self.stage
         w0, c0 = self._spent.get(key, (0.0, 0.0))
         self._spent[key] = (w0 + wall - self._mark[0], c0 + cpu - self._mark[1])
         self.stage, self._sub, self._mark = stage, sub, (wall, cpu)
+        self._bar.set_description_str(f"{stage} {sub}".strip(), refresh=False)
+        self._bar.set_postfix_str(status)
+
+    def close(self) -> None:
+        self._bar.close()
 
     def times(self) -> tuple[StageTime, ...]:
         return tuple(StageTime(k, w, c) for k, (w, c) in self._spent.items())
@@ -186,14 +200,17 @@ def outcome_of(evaluation: dict[str, Any] | None, fault: str | None, terminated:
     return "terminated" if terminated else "aborted"
 
 
-def run_procedure(c: Components, seed: int, max_steps: int = 100_000) -> RunReport:
+def run_procedure(
+    c: Components, seed: int, max_steps: int = 100_000, progress: bool = False
+) -> RunReport:
     """Run one procedure; on any fault, Ctrl-C or SIGTERM stop the spindle, retract, and
-    record why (signals are deferred while the safe stop runs)."""
+    record why (signals are deferred while the safe stop runs). ``progress``: the stage,
+    the controller's state and the simulated time on stderr, where that is a terminal."""
     with _stop_signals() as signals:
-        return _run(c, seed, max_steps, signals)
+        return _run(c, seed, max_steps, signals, progress)
 
 
-def _run(c: Components, seed: int, max_steps: int, signals: _Signals) -> RunReport:
+def _run(c: Components, seed: int, max_steps: int, signals: _Signals, progress: bool) -> RunReport:
     rec = c.recorder
     wall0 = time.perf_counter()
     rig: Rig | None = None
@@ -203,7 +220,7 @@ def _run(c: Components, seed: int, max_steps: int, signals: _Signals) -> RunRepo
     cal: CalibrationResult | None = None
     plan: MillingPlan | None = None
     fault: str | None = None
-    clock = _Clock()
+    clock = _Clock(progress)
     try:
         rec.properties({"seed": seed, "version": __version__, "started": _now_iso()})
         rig = c.backend.connect(c.task.specimen, seed)
@@ -255,7 +272,8 @@ def _run(c: Components, seed: int, max_steps: int, signals: _Signals) -> RunRepo
         clock.enter("control")
         ctx = c.controller.start(plan)
         while not ctx.state.terminal and ctx.k < max_steps:
-            clock.enter("control", ctx.state.value)
+            status = f"{ctx.refinement_iterations} refinements, {rig.now_s() / 60:.1f} sim min"
+            clock.enter("control", ctx.state.value, status)
             rec.set_time(ctx.k, rig.now_s())
             c.controller.step(ctx, rig, c.perceiver, rec)
             rec.set_time(ctx.k, rig.now_s())
@@ -283,6 +301,7 @@ def _run(c: Components, seed: int, max_steps: int, signals: _Signals) -> RunRepo
             rig, rec, fault, c.backend, plan, log, ctx, wall0
         )
         clock.enter("done")
+        clock.close()
     states = tuple(ctx.states) if ctx is not None else ()
     return RunReport(
         states=states,

@@ -111,6 +111,14 @@ class StreamingArm(Arm):
             row = self._buf[(self._count - 1) % len(self._buf)].copy()
         return float(row[0]), row[1:]
 
+    def _fresh(self) -> None:
+        """Raise the fault, but first give the receive side one pose timeout to catch up:
+        the caller may itself have held the process (a long call that kept the lock)."""
+        try:
+            wait_for(lambda: self.fault() is None, self.motion.pose_timeout_s, "")
+        except HardwareFault:
+            raise HardwareFault(self.fault() or "arm: no fresh tool pose") from None
+
     def wait_for_pose(self) -> None:
         wait_for(lambda: self._count > 0, self.motion.connect_timeout_s, "arm: no tool pose")
 
@@ -193,9 +201,7 @@ class StreamingArm(Arm):
     def _stream(
         self, xyz: FloatArray, speed: float, max_force_n: float, guard: Guard | None
     ) -> None:
-        why = self.fault()
-        if why is not None:
-            raise HardwareFault(why)
+        self._fresh()
         start = self._target if self._target is not None else self.tip().xyz[0]
         pts = np.vstack([start[None], xyz])
         seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import select
 import socket
 import struct
 import threading
@@ -114,6 +115,7 @@ class NetFtSensor(ForceTorqueSensor):
         self._fault: str | None = None
         self._last_seq: int | None = None
         self._last_rx = -math.inf
+        self._behind = -math.inf  # when the receive thread last found a backlog
         self.dropped = {"malformed": 0, "duplicate": 0, "out_of_order": 0, "lost": 0}
         self._stop = threading.Event()
         self._sock: socket.socket | None = None
@@ -155,15 +157,23 @@ class NetFtSensor(ForceTorqueSensor):
 
     def _receive(self) -> None:
         assert self._sock is not None
+        woke = self._clock.now()
         while not self._stop.is_set():
             try:
                 data = self._sock.recv(RECORD_BYTES + 1)  # one byte more: a long one shows
             except TimeoutError:
+                woke = self._clock.now()
                 continue
             except OSError as exc:  # ICMP port unreachable on a connected UDP socket
                 self._latch(f"F/T: socket error ({exc})")
                 continue
-            self._accept(data, self._clock.now())
+            now = self._clock.now()
+            # this thread stood still (the process was held) or finds a backlog: it is
+            # catching up on what queued, and what the socket's buffer dropped meanwhile
+            if now - woke > self.config.stale_s or select.select([self._sock], [], [], 0)[0]:
+                self._behind = now
+            woke = now
+            self._accept(data, now)
 
     def _latch(self, why: str) -> None:
         with self._lock:
@@ -185,7 +195,10 @@ class NetFtSensor(ForceTorqueSensor):
                 return
             if d - 1 > 0:
                 self.dropped["lost"] += d - 1
-                if d - 1 > self.config.max_lost:
+                # lost while this thread caught up: the host's gap, judged as staleness;
+                # a run lost while it kept up is the network's or the sensor's
+                host_gap = now - self._behind <= self.config.stale_s
+                if d - 1 > self.config.max_lost and not host_gap:
                     self._latch(
                         f"F/T: {d - 1} RDT records lost in a row (limit {self.config.max_lost})"
                     )
@@ -224,18 +237,22 @@ class NetFtSensor(ForceTorqueSensor):
         m = self._rot @ raw[3:] + np.cross(self._r_mm, f)
         return Wrench(f, m, float(row[0]))
 
+    def _fresh(self) -> None:
+        """Raise the fault, but first give the receive thread ``stale_s`` to catch up: the
+        caller may itself have held the process (a long call that kept the lock)."""
+        try:
+            wait_for(lambda: self.fault() is None, self.config.stale_s, "")
+        except HardwareFault:
+            raise HardwareFault(self.fault() or "F/T: no fresh record") from None
+
     def read(self) -> Wrench:
-        why = self.fault()
-        if why is not None:
-            raise HardwareFault(why)
+        self._fresh()
         with self._lock:
             row = self._buf[(self._count - 1) % len(self._buf)].copy()
         return self._wrench(row)
 
     def stream(self, since_s: float) -> list[Wrench]:
-        why = self.fault()
-        if why is not None:
-            raise HardwareFault(why)
+        self._fresh()
         with self._lock:
             n = min(self._count, len(self._buf))
             idx = np.arange(self._count - n, self._count) % len(self._buf)

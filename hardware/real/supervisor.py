@@ -25,6 +25,8 @@ from biomill_core.errors import HardwareFault
 from biomill_core.values import Wrench
 from biomill_hardware.real.common import RigClock
 
+STALL_S = 0.01  # a wake-up this late means the process, not a device, stood still
+DRAIN_S = 0.02  # then the receive threads get this long to read what queued meanwhile
 SPEED_WINDOW_S = 0.05  # the tip speed is taken over at least this span (pose timing jitter)
 
 
@@ -116,9 +118,21 @@ class Supervisor:
             self._thread.join(timeout=self.config.back_off_timeout_s + 1.0)
 
     def _run(self) -> None:
-        while not self._stop.wait(self.config.period_s):
+        period = self.config.period_s
+        last = self._clock.now()
+        while not self._stop.wait(period):
             if self.tripped is not None:
                 return
+            now = self._clock.now()
+            held, last = now - last - period, now
+            if held > STALL_S:
+                # The whole process stood still (a library held the interpreter lock, e.g.
+                # open3d); the receive threads stood too, so their data are old for that
+                # reason alone. Recorded, and the checks wait for them to catch up.
+                self._record("stall", f"the supervisor was held {held * 1000:.0f} ms")
+                self._stop.wait(DRAIN_S)
+                last = self._clock.now()
+                continue
             breach = self.check()
             if breach is not None:
                 self.trip(*breach)

@@ -105,8 +105,11 @@ class RosbridgePeer:
             pub.cancel()
 
     async def _publish(self, ws: ServerConnection, subs: set[str]) -> None:
+        tick = getattr(self.arm, "tick", None)  # a world that advances on the peer's clock
         while True:
             await asyncio.sleep(self.period)
+            if tick is not None:
+                tick()
             if self.silent:
                 continue
             xyz, rot = self.arm.pose()

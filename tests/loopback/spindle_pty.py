@@ -8,10 +8,12 @@ import os
 import select
 import threading
 import tty
+from collections.abc import Callable
 
 
 class SpindlePty:
-    def __init__(self) -> None:
+    def __init__(self, on_change: Callable[[bool], None] | None = None) -> None:
+        self.on_change = on_change
         self.master, self.slave = os.openpty()
         tty.setraw(self.slave)
         self.path = os.ttyname(self.slave)
@@ -49,10 +51,10 @@ class SpindlePty:
 
     def _handle(self, cmd: str) -> None:
         self.commands.append(cmd)
-        if cmd == "M3":
-            self.running = True
-        elif cmd == "M5":
-            self.running = False
+        if cmd in ("M3", "M5"):
+            self.running = cmd == "M3"
+            if self.on_change is not None:
+                self.on_change(self.running)
         elif cmd.startswith("S") and cmd[1:].isdigit():
             self.rpm = int(cmd[1:])
         elif cmd == "?" and not self.mute:

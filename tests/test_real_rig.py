@@ -18,6 +18,8 @@ from biomill_core.geometry import Points
 from biomill_hardware.real.backend import RealBackend, RealConfig, RealRig, connect_rig
 from biomill_hardware.real.rig_file import load_rig
 
+ARRIVE_MM = 0.05 + 1e-9  # a move ends within the arm's arrive_tol_mm of its target
+
 
 def _connect(peers: Peers) -> RealRig:
     return connect_rig(load_rig(peers.rig_toml))
@@ -114,7 +116,7 @@ def test_a_healthy_rig_runs_the_spindle_and_moves(tmp_path: Path) -> None:
             assert rig.camera.capture().left.size == (320, 240)
             rig.spindle.set_running(False)
             rig.arm.retract()
-            np.testing.assert_allclose(rig.arm.tip().xyz[0], [0.0, -5.0, 15.0], atol=1e-6)
+            np.testing.assert_allclose(rig.arm.tip().xyz[0], [0.0, -5.0, 15.0], atol=ARRIVE_MM)
             assert rig.supervisor.tripped is None
         finally:
             rig.close()
@@ -129,7 +131,7 @@ def test_a_force_over_the_limit_trips_and_backs_off_along_the_tool_axis(tmp_path
             _safe(rig, peers, "force")
             time.sleep(0.3)
             # the tool's z points down in {R}: backing off 2 mm raises it to 10 mm
-            np.testing.assert_allclose(rig.arm.tip().xyz[0], [0.0, 0.0, 10.0], atol=1e-6)
+            np.testing.assert_allclose(rig.arm.tip().xyz[0], [0.0, 0.0, 10.0], atol=ARRIVE_MM)
         finally:
             rig.close()
 

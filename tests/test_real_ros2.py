@@ -14,6 +14,8 @@ from biomill_core.geometry import Points
 from biomill_hardware.real.common import RigClock
 from biomill_hardware.real.ros2_arm import Ros2Arm, Ros2ArmConfig
 
+ARRIVE_MM = 0.05 + 1e-9  # a move ends within the arm's arrive_tol_mm of its target
+
 
 def _arm(peer: RosbridgePeer, **kw: object) -> Ros2Arm:
     cfg = Ros2ArmConfig(
@@ -33,14 +35,14 @@ def test_follow_streams_targets_and_retract_parks() -> None:
             path = Points(R, np.array([[0.0, 0.0, 10.0], [1.0, 0.0, 10.0], [1.0, 0.5, 9.5]]))
             t0 = arm.latest()[0]  # type: ignore[index]
             arm.follow(path, 5.0)
-            np.testing.assert_allclose(arm.tip().xyz[0], [1.0, 0.5, 9.5], atol=1e-6)
+            np.testing.assert_allclose(arm.tip().xyz[0], [1.0, 0.5, 9.5], atol=ARRIVE_MM)
             assert len(world.targets) >= 30  # 1.7 mm at 5 mm/s, 100 Hz
             steps = np.linalg.norm(np.diff(np.array(world.targets), axis=0), axis=1)
             assert steps.max() <= 5.0 / 100.0 + 1e-9
             np.testing.assert_allclose(arm.pose().matrix[:3, 2], [0.0, 0.0, -1.0], atol=1e-9)
             assert len(arm.stream(t0).time_s) > 10
             arm.retract()
-            np.testing.assert_allclose(arm.tip().xyz[0], [0.0, -5.0, 12.0], atol=1e-6)
+            np.testing.assert_allclose(arm.tip().xyz[0], [0.0, -5.0, 12.0], atol=ARRIVE_MM)
             assert arm.joint_state == {"j1": 0.0}
         finally:
             arm.close()

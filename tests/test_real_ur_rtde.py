@@ -17,6 +17,8 @@ from biomill_core.geometry import Points
 from biomill_hardware.real.common import RigClock
 from biomill_hardware.real.ur_rtde_arm import UrRtdeArm, UrRtdeArmConfig
 
+ARRIVE_MM = 0.05 + 1e-9  # a move ends within the arm's arrive_tol_mm of its target
+
 
 class FakeUr:
     """One controller: servoL moves the TCP there at once; ``connected`` can drop."""
@@ -94,7 +96,7 @@ def test_servol_targets_in_metres_and_the_tcp_pose_back_in_mm(fake: FakeUr) -> N
         np.testing.assert_allclose(np.abs(pose[3:]), [np.pi, 0.0, 0.0], atol=1e-9)
         assert args[2] == pytest.approx(0.01)  # one period at 100 Hz
         arm.retract()
-        np.testing.assert_allclose(arm.tip().xyz[0], [0.0, -2.0, 12.0], atol=1e-6)
+        np.testing.assert_allclose(arm.tip().xyz[0], [0.0, -2.0, 12.0], atol=ARRIVE_MM)
         arm.halt()
         assert ("servoStop", None) in fake.calls
     finally:

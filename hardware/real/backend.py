@@ -182,8 +182,8 @@ class RealConfig:
 
 
 class RealBackend(Backend):
-    """Built with its rig file read and validated, so a bad one is refused with the run's
-    other configuration mistakes, before the run starts."""
+    """Built with its rig file read, validated and its addresses probed, so a bad one is
+    refused with the run's other configuration mistakes, before the run starts."""
 
     def __init__(self, config: RealConfig) -> None:
         if not config.rig:
@@ -193,6 +193,7 @@ class RealBackend(Backend):
             self.rig = load_rig(Path(config.rig))
         except InputError as exc:  # a missing file is a usage mistake here
             raise ConfigError(str(exc).replace("config file", "rig file")) from None
+        probe(self.rig)
 
     def connect(self, specimen: str, seed: int) -> Rig:
         """The rig as mounted: ``seed`` names nothing on a real rig (it is recorded)."""

@@ -159,4 +159,4 @@ class OpenCvStereo(StereoCamera):
     def self_check(self) -> str:
         pair = self.capture()
         w, h = pair.left.size
-        return f"camera: one pair {w}x{h}"
+        return f"one pair {w}x{h}"

@@ -159,4 +159,4 @@ class Ros2Arm(StreamingArm):
         if why is not None:
             raise HardwareFault(why)
         tip = self.tip().xyz[0]
-        return f"arm: pose on {self.config.pose_topic}, burr at {np.round(tip, 3).tolist()} mm"
+        return f"pose on {self.config.pose_topic}, burr at {np.round(tip, 3).tolist()} mm"

@@ -168,4 +168,4 @@ class SerialSpindle(Spindle):
         self._running, self._confirmed = status.running, True
         if status.running:
             raise HardwareFault("spindle: running before the run started")
-        return f"spindle answers, off{'' if status.rpm is None else f', {status.rpm} rpm set'}"
+        return "answers, off" + ("" if status.rpm is None else f" (reports {status.rpm} rpm)")

@@ -127,6 +127,4 @@ class UrRtdeArm(StreamingArm):
         why = self.fault()
         if why is not None:
             raise HardwareFault(why)
-        return (
-            f"arm: RTDE at {self.config.host}, TCP at {np.round(self.tip().xyz[0], 3).tolist()} mm"
-        )
+        return f"RTDE at {self.config.host}, TCP at {np.round(self.tip().xyz[0], 3).tolist()} mm"

@@ -67,6 +67,8 @@ def test_values_in_range_pass() -> None:
         ("backend.park_offset_mm=[0]", "park_offset_mm needs 2 values, got 1"),
         ("backend.settle_s=1e5", "settle_s must be <= 5.0"),
         ("seed=-1", "seed: expected a non-negative integer, got -1"),
+        ("controller.max_lag_mm=1e9", "max_lag_mm must be <= 0.2"),  # an unbounded lag push
+        ("controller.e_g_ref_mm=0", "e_g_ref_mm must be > 0.0"),  # sigma_g = x / 0
     ],
 )
 def test_unsafe_run_values_are_refused_before_anything_moves(override: str, needle: str) -> None:

@@ -77,27 +77,41 @@ class StateAdaptiveConfig:
 
     # Ranges (biomill_core.checks); no value may switch a guard off.
     feed_mm_s: Annotated[float, Gt(0.0), Le(5.0)] = 0.5
-    w_g: float = 0.2
-    w_d: float = 0.3
-    w_b: float = 0.5
-    e_g_ref_mm: float = 0.2  # residual geometric error that counts as sigma_g = 1
-    thickness_cv: float = 0.1  # relative spread of true thickness around the prior
-    margin_gain_mm: float = 0.1  # Delta d_p(U) = Delta d_p^0 + gain * U
+    w_g: Annotated[float, Ge(0.0), Le(1.0)] = 0.2
+    w_d: Annotated[float, Ge(0.0), Le(1.0)] = 0.3
+    w_b: Annotated[float, Ge(0.0), Le(1.0)] = 0.5
+    e_g_ref_mm: Annotated[float, Gt(0.0), Le(5.0)] = (
+        0.2  # residual geometric error that counts as sigma_g = 1
+    )
+    thickness_cv: Annotated[float, Ge(0.0), Le(1.0)] = (
+        0.1  # relative spread of true thickness around the prior
+    )
+    margin_gain_mm: Annotated[float, Ge(0.0), Le(1.0)] = (
+        0.1  # Delta d_p(U) = Delta d_p^0 + gain * U
+    )
     # on the Gamma scale of the tasks' perceiver, reference_stiffness (relative_stiffness:
     # 0.6365); scripts/calibrate_perception.py, seeds 1000-1007, 2026-12-18 (docs/method.md)
     gamma_th: float = 0.6623
     u_term: Annotated[float, Gt(0.0), Le(1.0)] = (
         0.06  # scripts/calibrate_controller.py, seeds 3000-3003 (docs/method.md)
     )
-    refine_step_mm: float = 0.01  # Delta d_r; scripts/calibrate_controller.py, seeds 3000-3003
-    n_probes: int = 16  # N_p; scripts/calibrate_controller.py, seeds 3000-3003
-    probe_inset_mm: float = 0.8  # shift inward from the path, clear of the groove
-    probe_depth_mm: float = 0.008  # d_m: ~0.8 N on intact shell through the VS-050-class arm
+    refine_step_mm: Annotated[float, Gt(0.0), Le(0.1)] = (
+        0.01  # Delta d_r; scripts/calibrate_controller.py, seeds 3000-3003
+    )
+    n_probes: Annotated[int, Ge(2), Le(256)] = (
+        16  # N_p; scripts/calibrate_controller.py, seeds 3000-3003
+    )
+    probe_inset_mm: Annotated[float, Gt(0.0), Le(5.0)] = (
+        0.8  # shift inward from the path, clear of the groove
+    )
+    probe_depth_mm: Annotated[float, Gt(0.0), Le(0.1)] = (
+        0.008  # d_m: ~0.8 N on intact shell through the VS-050-class arm
+    )
     probe_step_mm: float = 0.0004
     approach_offset_mm: float = 0.2  # Delta d_c
     approach_step_mm: float = 0.002  # coarse contact search; the fine one uses probe_step_mm
     reprobe_offset_mm: float = 0.03  # Delta d_c above a location's previous contact
-    contact_threshold_n: float = 0.05
+    contact_threshold_n: Annotated[float, Gt(0.0), Le(1.0)] = 0.05
     contact_confirm_s: float = 0.02
     probe_max_force_n: Annotated[float, Gt(0.0), Le(5.0)] = 1.0
     hanning_points: int = 9
@@ -112,7 +126,9 @@ class StateAdaptiveConfig:
     # without it the first perception's contacts), not to the reconstructed one.
     surface_correction: bool = True
     surface_slope_weight: float = 1.0  # weight of the path normals in the local quadric fit
-    max_surface_offset_mm: float = 0.15  # a larger measured offset is clipped (bad contact)
+    max_surface_offset_mm: Annotated[float, Ge(0.0), Le(0.5)] = (
+        0.15  # a larger measured offset is clipped (bad contact)
+    )
     surface_smoothing_points: int = 25  # Hanning window over the contacts' interpolated offsets
     # Our extension: before S_open, touch the planned surface every survey_spacing_mm along
     # the path and refer every depth, open-loop layers included, to the contacts (0: use the first
@@ -126,16 +142,16 @@ class StateAdaptiveConfig:
     survey_max_misses: Annotated[float, Ge(0.0), Le(0.5)] = 0.1
     # repeats of each refinement pass at the same target; 0 since the held lag: the same 4/4
     # calibration eggs in 37.8 sim min, not 47.0 (docs/method.md, fifth round)
-    spark_out_passes: int = 0
+    spark_out_passes: Annotated[int, Ge(0), Le(10)] = 0
     # Our extension: S_term's entry action mills the whole path once this much deeper. Gamma_i
     # rises once a segment's flap has lost its support, before the last micrometres of its
     # groove are through (docs/method.md). scripts/calibrate_controller.py, seeds 3000-3003,
     # 2026-12-18 (support continuous in the ligament): 0.01 / 0.02 / 0.03 gave 0 / 0 / 1 of 4
-    clearing_pass_mm: float = 0.03
+    clearing_pass_mm: Annotated[float, Ge(0.0), Le(0.2)] = 0.03
     # repeats of the clearing pass, each deeper where intact by the yield the one before
     # showed; at penetrated points a repeat is a spark-out (2 changed nothing on egg 3000;
     # 3 with the lag at through points too overcut egg 3001)
-    clearing_passes: int = 1
+    clearing_passes: Annotated[int, Ge(0), Le(10)] = 1
     # Our extension: command each pass deeper by the deflection the last pass showed at each
     # point: the servo's yield the encoders report (commanded minus reported, along the
     # normal) x lag_gain, at most ``max_lag_mm`` (hard spots lag, docs/method.md).
@@ -144,8 +160,8 @@ class StateAdaptiveConfig:
     # floor's error after S_open regresses on the yield with slope 1.67 (egg 3000), but where
     # the floor is through the yield is the walls' and the gain is overcut: 1.0 calibrated by
     # scripts/calibrate_controller.py, seeds 3000-3003 (docs/method.md)
-    lag_gain: float = 1.0
-    max_lag_mm: float = 0.05
+    lag_gain: Annotated[float, Ge(0.0), Le(5.0)] = 1.0
+    max_lag_mm: Annotated[float, Ge(0.0), Le(0.2)] = 0.05
     lag_smoothing_points: int = 3  # Hanning window over the per-point lag
     # At a point judged penetrated, the lag stops updating (its yield is the walls' rubbing).
     # Held: it keeps the lag of its last intact pass, so the pass re-mills it at the command

@@ -21,7 +21,12 @@ def test_calibrate_camera_on_captured_pairs_and_read_it_back(tmp_path: Path) -> 
     out = tmp_path / "stereo.yaml"
     lines: list[str] = []
     cal = calibrate_camera(
-        OpenCvStereoConfig(left=left, right=right), out, Board(), 10, 0.0, lines.append
+        OpenCvStereoConfig(left=left, right=right, sync="hardware"),
+        out,
+        Board(),
+        10,
+        0.0,
+        lines.append,
     )
     assert "10 pairs used" in lines[-1]
     assert cal.reprojection_px < 0.5
@@ -31,11 +36,26 @@ def test_calibrate_camera_on_captured_pairs_and_read_it_back(tmp_path: Path) -> 
     np.testing.assert_allclose(back.left.k, cal.left.k)
     np.testing.assert_allclose(back.right_from_left.matrix, cal.right_from_left.matrix)
     # the rig's camera with that calibration: pairs of its size, stamped in order
-    cam = OpenCvStereo(OpenCvStereoConfig(left=left, right=right, calibration=str(out)), RigClock())
+    files = OpenCvStereoConfig(left=left, right=right, sync="hardware", calibration=str(out))
+    cam = OpenCvStereo(files, RigClock())
     cam.connect()
     try:
         a, b = cam.capture(), cam.capture()
         assert a.left.size == (320, 240) and b.time_s > a.time_s
+    finally:
+        cam.close()
+
+
+def test_software_sync_refuses_a_pair_grabbed_too_far_apart(tmp_path: Path) -> None:
+    left, right = write_pairs(tmp_path / "f", board_views(Board(), 1))
+    yaml = tmp_path / "c.yaml"
+    _write_stereo_yaml(yaml)
+    cfg = OpenCvStereoConfig(left=left, right=right, calibration=str(yaml), max_skew_s=1e-9)
+    cam = OpenCvStereo(cfg, RigClock())
+    cam.connect()
+    try:
+        with pytest.raises(HardwareFault, match=r"grabs lie .* apart"):
+            cam.capture()
     finally:
         cam.close()
 

@@ -67,6 +67,7 @@ def test_calibrate_camera_writes_the_rig_calibration(
         assert "9 pairs used" in out and out_yaml.is_file()
 
 
+@pytest.mark.xdist_group("registry")  # both load every plugin: once, in one worker
 def test_run_with_a_rig_is_refused_in_one_line(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -75,6 +76,7 @@ def test_run_with_a_rig_is_refused_in_one_line(
     assert err.count("\n") == 1 and "rig file" in err and "does not exist" in err
 
 
+@pytest.mark.xdist_group("registry")
 def test_plugins_lists_the_real_backend_and_its_drivers(capsys: pytest.CaptureFixture[str]) -> None:
     _code, out, _ = _main(capsys, "plugins")
     line = next(ln for ln in out.splitlines() if ln.split()[:2] == ["backend", "real"])

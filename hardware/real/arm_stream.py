@@ -216,9 +216,7 @@ class StreamingArm(Arm):
         for target in targets:
             if self._halt.is_set():
                 raise HardwareFault(self.fault() or "arm: halted by the supervisor")
-            why = self.fault()
-            if why is not None:
-                raise HardwareFault(why)
+            self._fresh()  # no target while the arm is not seen
             if guard is not None:
                 guard(max_force_n)
             self._send(target, rot)

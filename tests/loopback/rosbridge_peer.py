@@ -72,6 +72,10 @@ class RosbridgePeer:
     def _run(self) -> None:
         asyncio.set_event_loop(self._loop)
         self._loop.run_until_complete(self._main())
+        pending = asyncio.all_tasks(self._loop)  # e.g. a probe's unfinished handshake
+        for task in pending:
+            task.cancel()
+        self._loop.run_until_complete(asyncio.gather(*pending, return_exceptions=True))
         self._loop.close()
 
     async def _main(self) -> None:

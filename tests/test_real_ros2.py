@@ -6,13 +6,15 @@ import time
 
 import numpy as np
 import pytest
+from hypothesis import example, given, settings
+from hypothesis import strategies as st
 from loopback.rosbridge_peer import PointArm, RosbridgePeer
 
 from biomill_core.errors import HardwareFault
 from biomill_core.frames import R
 from biomill_core.geometry import Points
 from biomill_hardware.real.common import RigClock
-from biomill_hardware.real.ros2_arm import Ros2Arm, Ros2ArmConfig
+from biomill_hardware.real.ros2_arm import Ros2Arm, Ros2ArmConfig, parse_pose
 
 ARRIVE_MM = 0.05 + 1e-9  # a move ends within the arm's arrive_tol_mm of its target
 
@@ -84,3 +86,45 @@ def test_no_bridge_is_refused_within_the_timeout() -> None:
     with pytest.raises(HardwareFault, match="no rosbridge"):
         Ros2Arm(cfg, RigClock()).connect()
     assert time.monotonic() - t0 < 2.0
+
+
+JSON = st.recursive(
+    st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=5),
+    lambda inner: (
+        st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=12), inner, max_size=5)
+    ),
+    max_leaves=20,
+)
+POSE_KEYS = st.fixed_dictionaries(
+    {"x": JSON | st.floats(), "y": st.floats(), "z": st.floats(), "w": JSON | st.floats()}
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    JSON
+    | st.fixed_dictionaries(
+        {"pose": st.fixed_dictionaries({"position": POSE_KEYS, "orientation": POSE_KEYS})}
+    )
+)
+@example(
+    {
+        "pose": {
+            "position": {"x": 10**400, "y": 0, "z": 0},
+            "orientation": {"x": 0, "y": 0, "z": 0, "w": 1},
+        }
+    }
+)
+@example(
+    {
+        "pose": {
+            "position": {"x": True, "y": 0, "z": 0},
+            "orientation": {"x": 0, "y": 0, "z": 0, "w": 1},
+        }
+    }
+)
+def test_any_message_on_the_pose_topic_parses_to_a_pose_or_to_nothing(msg: object) -> None:
+    got = parse_pose(msg)
+    if got is not None:
+        xyz, rot = got
+        assert np.all(np.isfinite(xyz)) and np.allclose(rot @ rot.T, np.eye(3), atol=1e-9)

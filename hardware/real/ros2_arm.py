@@ -53,20 +53,37 @@ def pose_message(xyz_mm: FloatArray, rotation: FloatArray, frame: str) -> dict[s
     }
 
 
+def _numbers(table: Any, keys: str) -> FloatArray | None:
+    """The finite numbers under ``keys`` of a JSON object, or None."""
+    if not isinstance(table, dict):
+        return None
+    out = []
+    for k in keys:
+        v = table.get(k)
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            return None
+        try:
+            out.append(float(v))
+        except OverflowError:
+            return None
+    arr = np.array(out)
+    return arr if np.all(np.isfinite(arr)) else None
+
+
 def parse_pose(msg: Any) -> tuple[FloatArray, FloatArray] | None:
     """The burr centre (mm) and tool axes from a PoseStamped message, or None if malformed."""
-    try:
-        p = msg["pose"]["position"]
-        q = msg["pose"]["orientation"]
-        xyz = np.array([p["x"], p["y"], p["z"]], dtype=np.float64) / M_PER_MM
-        quat = np.array([q["x"], q["y"], q["z"], q["w"]], dtype=np.float64)
-    except (KeyError, TypeError, ValueError):
+    pose = msg.get("pose") if isinstance(msg, dict) else None
+    if not isinstance(pose, dict):
         return None
-    norm = float(np.linalg.norm(quat))
-    if not (np.all(np.isfinite(xyz)) and np.isfinite(norm) and abs(norm - 1.0) < 1e-3):
+    p = _numbers(pose.get("position"), "xyz")
+    q = _numbers(pose.get("orientation"), "xyzw")
+    if p is None or q is None or np.max(np.abs(np.r_[p, q])) > 1e6:
         return None
-    rot: FloatArray = Rotation.from_quat(quat / norm).as_matrix()
-    return xyz, rot
+    norm = float(np.linalg.norm(q))
+    if abs(norm - 1.0) > 1e-3:
+        return None
+    rot: FloatArray = Rotation.from_quat(q / norm).as_matrix()
+    return p / M_PER_MM, rot
 
 
 class Ros2Arm(StreamingArm):

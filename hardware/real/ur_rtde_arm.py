@@ -42,7 +42,7 @@ def ur_pose(xyz_mm: FloatArray, rotation: FloatArray) -> list[float]:
 def from_ur_pose(pose: Any) -> tuple[FloatArray, FloatArray] | None:
     try:
         p = np.asarray(pose, dtype=np.float64).reshape(6)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         return None
     if not np.all(np.isfinite(p)):
         return None

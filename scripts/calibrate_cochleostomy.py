@@ -5,8 +5,8 @@ The rule, written before the first run (docs/method.md, "Cochleostomy: calibrati
 1. Each calibration seed is drilled by ``state_adaptive_drill`` with the perceiver under
    calibration and detection off (passive: ``drop_full`` 1 and Gamma_th 1; active: Gamma_th
    1), through the same pipeline as the experiment, until three perceptions after the cap
-   broke. Every perception is labelled from the truth: before the break (negative) or the
-   first one after it (positive).
+   broke out (fracture). Every perception is labelled from the truth: before the break
+   (negative) or the first one after it (positive).
 2. The perceiver's index (passive: the joint fall of thrust and torque; active: Gamma of
    ``reference_stiffness``) gives n- = the largest index over the negatives and p+ = the
    smallest over the positives. The threshold on the index is their midpoint if n- < p+,
@@ -52,7 +52,7 @@ def labelled(registry: Registry, perceiver: str, seed: int) -> list[tuple[float,
         judging = context.state is MillingState.PERC
         base_step(self, context, rig, perc, rec)
         if judging and context.boundary is not None:
-            broken = bool(workpiece_of(rig).opened)
+            broken = bool(workpiece_of(rig).cap_broken)
             seen.append((float(context.boundary.gamma_trans), broken))
             after[0] += broken
             if after[0] >= 3 and not context.state.terminal:
@@ -80,7 +80,12 @@ def main() -> None:
     which = sys.argv[1:] or list(SETS)
     out: dict[str, Any] = {}
     for name in which:
-        rows = [labelled(registry, name, s) for s in SEEDS]
+        rows = []
+        for s in SEEDS:
+            rows.append(labelled(registry, name, s))
+            print(
+                json.dumps({name: s, "seen": [[round(g, 3), b] for g, b in rows[-1]]}), flush=True
+            )
         res = threshold(rows)
         if name == "force_breakthrough":
             res["drop_full"] = float(np.clip(2.0 * res["threshold"], 0.01, 1.0))

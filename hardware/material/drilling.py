@@ -18,8 +18,9 @@ shank take the rest elastically,
     F = p 2a rho (Delta h / (v_ref dt))^KAPPA,
 
 p the world's line load (``params.LINE_LOAD_N_PER_MM``, its reference feed ``V_REF_MM_S``),
-rho the local resistance field, so the thrust rises with feed (exponent ``KAPPA``) and the
-spindle speed enters as the feed per revolution at the rig's one speed. Torque about the axis:
+rho the resistance field's mean over the contact disc, so the thrust rises with feed
+(exponent ``KAPPA``) and the spindle speed enters as the feed per revolution at the rig's one
+speed. Torque about the axis:
 the tangential share of the thrust at the contact's mean radius, T = mu F (2/3) a.
 
 When F passes F_break the cap breaks out inside the rim (a through disc of radius a) and the
@@ -46,6 +47,8 @@ V_REF_MM_S = 0.5
 KAPPA = 0.5
 """Thrust ~ feed^KAPPA: cortical bone drilling thrust rises sub-linearly with feed (reported
 exponents ~0.4-0.8 for twist drills; modelling choice for a burr in the ploughing regime)."""
+CAP_WINDOW_MM = 0.25
+"""The cap is judged under the ball's lower half (r / 2 about its lowest point)."""
 EXPOSED_MIN_MM = 0.5
 """The endosteum counts as exposed when the bone is open over a disc this wide (modelling
 choice: the tip of a cochlear implant electrode array is about 0.3-0.5 mm across)."""
@@ -83,13 +86,24 @@ class DrillingWorkpiece(Workpiece):
     # ------------------------------------------------------------ the cap
 
     def cap_state(self, xy: FloatArray) -> tuple[float, float, float, float]:
-        """(floor z, inner z, cap t above the through tolerance, site thickness H) at xy."""
+        """(floor z, inner z, cap t above the through tolerance, site thickness H) under the
+        ball at xy: t the thinnest bone left under its lower half (on a sloping inner surface
+        the cap is thinnest off the ball's lowest point), H the plate's thickness there."""
         iy, ix = self._cell(xy)
         floor = float(self.top_z_mm[iy, ix])
         inner = float(self.truth.inner_z_mm[iy, ix])
-        full = float(self.truth.outer_z_mm[iy, ix] - inner)
-        t = floor - inner - self.params.through_tol_mm
-        return floor, inner, t, full
+        box = self._bbox(xy - CAP_WINDOW_MM, xy + CAP_WINDOW_MM)
+        assert box is not None
+        sy, sx = box
+        near = np.hypot(self._x[sx][None, :] - xy[0], self._y[sy][:, None] - xy[1])
+        near = near <= CAP_WINDOW_MM
+        left = (self.top_z_mm[sy, sx] - self.truth.inner_z_mm[sy, sx])[near]
+        full = (self.truth.outer_z_mm[sy, sx] - self.truth.inner_z_mm[sy, sx])[near]
+        j = int(np.argmin(left))
+        t = float(left[j]) - self.params.through_tol_mm
+        if self._broken[iy, ix]:
+            t = min(t, -self.params.through_tol_mm)
+        return floor, inner, t, float(full[j])
 
     def contact_radius(self, xy: FloatArray, radius_mm: float) -> float:
         iy, ix = self._cell(xy)
@@ -99,7 +113,7 @@ class DrillingWorkpiece(Workpiece):
     def cap_stiffness(self, xy: FloatArray) -> float:
         """k_cap (N/mm) at ``xy``: 0 once the cap is open."""
         _, _, t, full = self.cap_state(xy)
-        if t <= 0.0 or self._broken[self._cell(xy)]:
+        if t <= 0.0:
             return 0.0
         lam = float(ligament.support_loss(t, max(full - self.params.through_tol_mm, 1e-3)))
         return self.local_k_b(xy) * (1.0 - lam * (1.0 - self.params.kt_ratio))
@@ -173,6 +187,16 @@ class DrillingWorkpiece(Workpiece):
 
     # ------------------------------------------------------------ the rig's calls
 
+    def _resistance(self, xy: FloatArray, a: float) -> float:
+        """The resistance field's mean over the contact disc (the whole disc cuts)."""
+        box = self._bbox(xy - a, xy + a)
+        if box is None:
+            return 1.0
+        sy, sx = box
+        disc = np.hypot(self._x[sx][None, :] - xy[0], self._y[sy][:, None] - xy[1]) <= a
+        field = self._pressure[sy, sx]
+        return float(field[disc].mean()) if disc.any() else 1.0
+
     def _open_share(self, xy: FloatArray, radius_mm: float) -> float:
         """The share of the contact disc that still bears on bone once the axis is open."""
         a = max(self.contact_radius(xy, radius_mm), self.grid.cell_mm)
@@ -186,7 +210,11 @@ class DrillingWorkpiece(Workpiece):
             return DrillCut(self.probe(p1, radius_mm), 0, 0.0, False, -np.inf)
         m = self.params
         xy = p1[:2]
-        delta, over = self._footprint(p1, radius_mm)
+        # thrust from the floor under the ball's lower half; its flanks cut the hole's wall
+        # sideways (radial forces that cancel round the spinning burr), which a vertical
+        # interference on the steep wall would misread as thrust
+        delta, _ = self._footprint(p1, radius_mm, 0.5 * radius_mm)
+        _, over = self._footprint(p1, radius_mm)
         k_cap = self.cap_stiffness(xy)
         if delta <= 0.0:
             self._overcut(over)
@@ -195,7 +223,7 @@ class DrillingWorkpiece(Workpiece):
             self._axis = xy.copy()
         a = max(self.contact_radius(xy, radius_mm), self.grid.cell_mm)
         iy, ix = self._cell(xy)
-        f_ref = m.line_load_n_per_mm * 2.0 * a * float(self._pressure[iy, ix])
+        f_ref = m.line_load_n_per_mm * 2.0 * a * self._resistance(xy, a)
         if k_cap <= 0.0:  # open over the axis: only the rim's wall is cut
             f_ref *= self._open_share(xy, radius_mm)
         c = 1.0 / m.tool_stiffness_n_per_mm + (1.0 / k_cap if k_cap > 0.0 else 0.0)
@@ -240,9 +268,11 @@ class DrillingWorkpiece(Workpiece):
         xy = p[:2]
         iy, ix = self._cell(xy)
         n = self._normal(iy, ix)
-        # the floor under the ball's lower half only: a still burr back in a hole it drilled
-        # under load grazes the hole's wall sideways, which a height field cannot resolve
-        delta, push = self._footprint(p, radius_mm, 0.5 * radius_mm)
+        # in a drilled hole the floor under the ball's lower half only: a still burr back in
+        # a hole it drilled under load grazes the hole's wall sideways, which a height field
+        # cannot resolve (on the intact, sloping surface the whole ball counts)
+        in_hole = self.truth.outer_z_mm[iy, ix] - self.top_z_mm[iy, ix] > 0.05
+        delta, push = self._footprint(p, radius_mm, 0.5 * radius_mm if in_hole else None)
         k_cap = self.cap_stiffness(xy)
         if k_cap <= 0.0:
             eps = self.params.membrane_failure_strain
@@ -268,11 +298,9 @@ class DrillingWorkpiece(Workpiece):
     # ------------------------------------------------------------ outcome
 
     @property
-    def opened(self) -> bool:
-        """Whether the bone under the burr is open anywhere (broken out or milled through)."""
-        return self._breaks > 0 or bool(
-            self._axis is not None and self.exposure(self._axis)[0] > 0.0
-        )
+    def cap_broken(self) -> bool:
+        """Whether the cap has broken out (the event breakthrough detection looks for)."""
+        return self._breaks > 0
 
     def exposure(self, centre_xy: FloatArray) -> tuple[float, float]:
         """(widest open disc over the endosteum near ``centre_xy`` in mm, its centre's

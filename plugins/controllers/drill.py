@@ -83,10 +83,22 @@ def find_axis(
         )
     centroid = pts.mean(axis=0)
     r = plan.burr_radius_mm
-    contact = approach(rig, Points(R, centroid[None]), Directions(R, -d[None]), 0.3, r, settings)
+    # come in along the axis: a straight move from the park position may cross the dome
+    rig.arm.follow(Points(R, (centroid - (r + AXIS_CLEAR_MM) * d)[None]), 2.0)
+    contact = approach(
+        rig, Points(R, centroid[None]), Directions(R, -d[None]), ENTRY_OFFSET_MM, r, settings
+    )
     entry = contact.burr_centre.xyz[0] + r * d
     per = 1.0 / max(float(-d @ n), 1e-3)
     return DrillAxis(entry, d, float(np.mean(plan.thickness.depths_mm)) * per, per)
+
+
+ENTRY_OFFSET_MM = 1.0
+"""The contact at the entry is sought from this far short of the planned surface (and twice
+as far): the planned centroid lies off the surface by the registration's error and the rim's
+sag on the dome, some tenths of a millimetre."""
+AXIS_CLEAR_MM = 3.0
+"""The approach to the entry starts this far back along the axis (clear of a 1.4 mm dome)."""
 
 
 def drill_to(
@@ -120,10 +132,10 @@ class DrillConfig:
     open_layer_mm: Annotated[float, Gt(0.0), Le(0.5)] = 0.1
     # 3 sd of the site's thickness over cochlea seeds 2000-2039 (0.06 mm), in thickness
     margin_mm: Annotated[float, Ge(0.0), Le(0.5)] = 0.2
-    refine_feed_mm_s: Annotated[float, Gt(0.0), Le(1.0)] = 0.005
-    refine_fraction: Annotated[float, Gt(0.0), Le(1.0)] = 0.25
+    refine_feed_mm_s: Annotated[float, Gt(0.0), Le(1.0)] = 0.01
+    refine_fraction: Annotated[float, Gt(0.0), Le(1.0)] = 0.1
     min_layer_mm: Annotated[float, Gt(0.0), Le(0.1)] = 0.005
-    max_layer_mm: Annotated[float, Gt(0.0), Le(0.2)] = 0.03
+    max_layer_mm: Annotated[float, Gt(0.0), Le(0.2)] = 0.01
     max_over_prior_mm: Annotated[float, Ge(0.0), Le(1.0)] = 0.6
     max_refinements: Annotated[int, Ge(1), Le(500)] = 150
     probe_depth_mm: Annotated[float, Gt(0.0), Le(0.1)] = 0.05

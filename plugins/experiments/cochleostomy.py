@@ -20,6 +20,7 @@ from biomill_core.interfaces import Experiment
 from biomill_core.registry import Registry
 from biomill_plugins.experiments.campaign import CampaignOptions, Job, run_campaign, write_result
 from biomill_plugins.experiments.trials import summarise, table
+from biomill_tasks.cochleostomy import GAMMA_TH
 
 CALIBRATION_SEEDS = range(2000, 2100)
 """Seeds the thresholds were chosen on; an experiment refuses them."""
@@ -28,13 +29,16 @@ CALIBRATION_SEEDS = range(2000, 2100)
 @dataclass(frozen=True)
 class CochleostomyExpConfig(CampaignOptions):
     """``perceiver``: the state-adaptive drill's perceivers (a row each, named
-    ``state_adaptive_drill+NAME``); ``open_loop``: add the open-loop drill's row; ``sets``:
-    extra ``role.param=value`` overrides for every run."""
+    ``state_adaptive_drill+NAME``, at its calibrated Gamma_th, ``tasks.cochleostomy.GAMMA_TH``);
+    ``skip_open_loop``: leave out the open-loop drill's row; ``calibrator``: the run's
+    calibrator (empty: the task's hybrid); ``sets``: extra ``role.param=value`` overrides for
+    every run."""
 
     trials: int = 20
     seed: int = 0
     perceiver: tuple[str, ...] = ("force_breakthrough", "reference_stiffness")
-    open_loop: bool = True
+    skip_open_loop: bool = False
+    calibrator: str = ""
     sets: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
@@ -57,16 +61,18 @@ class CochleostomyExperiment(Experiment):
 
     def run(self, registry: Registry) -> Mapping[str, Any]:
         c = self.config
-        base = ("task.name=cochleostomy", "recorder.name=null", *c.sets)
+        cal = (f"calibrator.name={c.calibrator}",) if c.calibrator else ()
+        base = ("task.name=cochleostomy", "recorder.name=null", *cal, *c.sets)
         rows: dict[str, tuple[str, ...]] = {
             f"state_adaptive_drill+{p}": (
                 *base,
                 "controller.name=state_adaptive_drill",
                 f"perceiver.name={p}",
+                *((f"controller.gamma_th={GAMMA_TH[p]}",) if p in GAMMA_TH else ()),
             )
             for p in c.perceiver
         }
-        if c.open_loop:
+        if not c.skip_open_loop:
             rows["open_loop_drill"] = (*base, "controller.name=open_loop_drill")
         groups = {
             name: [Job(f"{name}/{c.seed + i}", sets, c.seed + i) for i in range(c.trials)]

@@ -9,7 +9,8 @@ thrust alone, and the drill has not yet met the membrane. Here, per drilling pas
 samples of one layer while it fed, time-ordered):
 
     F = -f_z, T = |m_z|  ({Tool}: pressing reads -f_z; m_z the spindle's load), both smoothed
-    over ``smooth_samples`` readings, and engaged once F > ``min_engaged_n``;
+    over ``smooth_samples`` readings (m_z before its magnitude, so that its noise averages
+    out), and engaged once F > ``min_engaged_n``;
     fall_k = min(1 - F_k / max(F_0, max_{j<=k} F_j), 1 - T_k / max(T_0, max_{j<=k} T_j))
     Gamma = clip(max_k fall_k / drop_full, 0, 1)   of the latest pass,
 
@@ -46,7 +47,7 @@ class ForceBreakthroughConfig:
     (F/T noise ~0.003 N); ``smooth_samples``: the moving average's length (readings);
     ``sigma_f``: the noise floor of Gamma in sigma_b."""
 
-    drop_full: float = 0.5
+    drop_full: float = 1.0  # the cochleostomy's calibration (tasks/cochleostomy.py)
     min_engaged_n: float = 0.05
     smooth_samples: int = 5
     sigma_f: float = 0.02
@@ -80,7 +81,7 @@ class ForceBreakthrough(BoundaryPerceiver):
     def _smoothed(self, thrust_n: FloatArray, torque_nmm: FloatArray) -> tuple[FloatArray, ...]:
         n = self.config.smooth_samples
         f = smooth(np.asarray(thrust_n, dtype=np.float64), n)
-        t = smooth(np.abs(np.asarray(torque_nmm, dtype=np.float64)), n)
+        t = np.abs(smooth(np.asarray(torque_nmm, dtype=np.float64), n))  # signed noise averages
         return f, t
 
     def fall(

@@ -113,8 +113,15 @@ def test_a_healthy_rig_runs_the_spindle_and_moves(tmp_path: Path) -> None:
             assert rig.supervisor.armed and rig.supervisor.tripped is None
             _tool_down(rig)
             assert peers.spindle.running and peers.spindle.rpm == 20000
+            time.sleep(0.06)  # on for three recording periods
             assert rig.camera.capture().left.size == (320, 240)
             rig.spindle.set_running(False)
+            time.sleep(0.06)
+            trace = rig.trace(-1.0, 0.02)  # what a recording logs of the run
+            assert len(trace) > 5 and trace.spindle.any() and not trace.spindle[-1]
+            assert np.all(np.diff(trace.time_s) >= 0.02 - 1e-9)
+            tip = trace.tool.matrices[-1, :3, 3]
+            np.testing.assert_allclose(tip, [0.0, 0.0, 8.0], atol=ARRIVE_MM)
             rig.arm.retract()
             np.testing.assert_allclose(rig.arm.tip().xyz[0], [0.0, -5.0, 15.0], atol=ARRIVE_MM)
             assert rig.supervisor.tripped is None

@@ -12,8 +12,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, cast
 
+import numpy as np
+
+from biomill_core.arrays import FloatArray, IntArray
 from biomill_core.component import ComponentSpec
 from biomill_core.errors import BiomillError, ConfigError, HardwareFault, InputError
+from biomill_core.frames import R, Tool
 from biomill_core.hookspecs import hookimpl
 from biomill_core.interfaces import (
     Arm,
@@ -22,8 +26,16 @@ from biomill_core.interfaces import (
     Rig,
     Spindle,
     StereoCamera,
+    Telemetry,
 )
-from biomill_core.values import StereoCalibration, StereoPair, Wrench
+from biomill_core.values import (
+    BodyGeometry,
+    PoseTrack,
+    RigTrace,
+    StereoCalibration,
+    StereoPair,
+    Wrench,
+)
 from biomill_hardware.real.arm_stream import StreamingArm
 from biomill_hardware.real.camera import OpenCvStereo
 from biomill_hardware.real.common import RigClock
@@ -94,7 +106,7 @@ class _SupervisedCamera(StereoCamera):
         return self._camera.calibration()
 
 
-class RealRig(Rig):
+class RealRig(Rig, Telemetry):
     """The connected drivers under the supervisor. After a trip the arm is halted for good:
     ``retract`` then raises, and the tool stays where the supervisor's back-off put it."""
 
@@ -131,6 +143,29 @@ class RealRig(Rig):
     def now_s(self) -> float:
         return self._clock.now()
 
+    def geometry(self) -> tuple[BodyGeometry, ...]:
+        return ()  # a lab's rig has no model here: the recording shows the tool alone
+
+    def trace(self, since_s: float, period_s: float) -> RigTrace:
+        """The F/T records after ``since_s``, one every ``period_s``, with the tool pose and
+        the spindle's state at each (the latest reported before it)."""
+        t, f, m = cast(NetFtSensor, self.drivers["force_torque"]).buffered(since_s)
+        keep = _every(t, period_s)
+        t, f, m = t[keep], f[keep], m[keep]
+        tips = self._arm.stream(-np.inf)
+        if len(tips.time_s) == 0:
+            t, f, m = t[:0], f[:0], m[:0]
+        j = np.clip(np.searchsorted(tips.time_s, t, side="right") - 1, 0, None)
+        mats = np.tile(np.eye(4), (len(t), 1, 1))
+        if len(t):  # the tool keeps its orientation (Arm); its position as reported
+            mats[:] = self._arm.pose().matrix
+            mats[:, :3, 3] = tips.points.xyz[j]
+        changes = self.supervisor.spindle_changes
+        times = np.array([c[0] for c in changes])
+        states = np.array([c[1] for c in changes], dtype=np.bool_)
+        spin = states[np.searchsorted(times, t, side="right") - 1]
+        return RigTrace(t, f, m, spin, PoseTrack(Tool, R, t, mats), {})
+
     def close(self) -> None:
         if self._closed:
             return
@@ -139,6 +174,17 @@ class RealRig(Rig):
         with contextlib.suppress(Exception):  # the supervisor has tried already on a trip
             self.drivers["spindle"].set_running(False)
         close_all(self.drivers)
+
+
+def _every(t: FloatArray, period_s: float) -> IntArray:
+    """Indices of ``t`` (sorted) at least ``period_s`` apart, the first kept."""
+    keep: list[int] = []
+    last = -np.inf
+    for i, ti in enumerate(t):
+        if ti - last >= period_s - 1e-9:
+            keep.append(i)
+            last = ti
+    return np.array(keep, dtype=np.int64)
 
 
 def close_all(drivers: dict[str, Any]) -> None:

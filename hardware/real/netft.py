@@ -253,11 +253,24 @@ class NetFtSensor(ForceTorqueSensor):
 
     def stream(self, since_s: float) -> list[Wrench]:
         self._fresh()
+        return [self._wrench(r) for r in self._rows(since_s)]
+
+    def _rows(self, since_s: float) -> FloatArray:
         with self._lock:
             n = min(self._count, len(self._buf))
             idx = np.arange(self._count - n, self._count) % len(self._buf)
             rows = self._buf[idx].copy()
-        return [self._wrench(r) for r in rows[rows[:, 0] > since_s + 1e-12]]
+        out: FloatArray = rows[rows[:, 0] > since_s + 1e-12]
+        return out
+
+    def buffered(self, since_s: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Times (n,), tared forces and torques (n, 3) in {Tool} after ``since_s``: what a
+        recording reads, without waiting or raising."""
+        rows = self._rows(since_s)
+        raw = rows[:, 1:7] - self._bias
+        f = raw[:, :3] @ self._rot.T
+        m = raw[:, 3:] @ self._rot.T + np.cross(self._r_mm, f)
+        return rows[:, 0].copy(), f, m
 
     def tare(self) -> None:
         """The bias: the mean of the next ``tare_samples`` records, the tool at rest."""

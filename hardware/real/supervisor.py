@@ -99,6 +99,7 @@ class Supervisor:
         self.safe = threading.Event()  # set once a trip's stop, spindle off and back-off ran
         self.armed = False  # set once every driver passed its self-check
         self.spindle_on = False
+        self.spindle_changes: list[tuple[float, bool]] = [(-np.inf, False)]  # for recordings
         self._beat = clock.now()
         self._speed_ref: tuple[float, FloatArray] | None = None
         self._lo = np.asarray(config.workspace_min_mm, dtype=np.float64)
@@ -169,6 +170,7 @@ class Supervisor:
             raise
         self.spindle_on = on
         self._record("spindle", "on" if on else "off")
+        self.spindle_changes.append((self._clock.now(), on))
 
     # ------------------------------------------------------------ checks
     def check(self) -> tuple[str, str] | None:
@@ -238,6 +240,7 @@ class Supervisor:
             self._spindle.set_running(False)
             self.spindle_on = False
             self._record("spindle", "off")
+            self.spindle_changes.append((self._clock.now(), False))
         except Exception as exc:
             self._record("problem", f"spindle off failed: {exc}")
         if kind in ("arm", "speed"):

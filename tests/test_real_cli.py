@@ -50,7 +50,7 @@ def test_rig_check_names_the_failing_step(
         assert out.splitlines()[-1].startswith("FAIL  read spindle: spindle at")
         assert peers.bridge.received == 0  # nothing moved
     code, out, _ = _main(capsys, "rig", "check", str(tmp_path / "none.toml"))
-    assert code == 1 and out.startswith("FAIL  rig file:") and "does not exist" in out
+    assert code == 1 and out.startswith("FAIL  rig file '") and "does not exist" in out
 
 
 def test_calibrate_camera_writes_the_rig_calibration(

@@ -43,7 +43,7 @@ def check_rig(
         try:
             rig_file = load_rig(path)
         except BiomillError as exc:
-            echo(f"FAIL  rig file: {exc}")
+            echo(f"FAIL  {str(exc).replace('config file', 'rig file')}")
             return False
         echo(f"ok    rig file {path}: specimen {rig_file.specimen}")
         step("addresses", lambda: probe(rig_file))

@@ -64,8 +64,8 @@ class DrillCut(CutResult):
 @dataclass(frozen=True)
 class DrillEvaluation(Evaluation):
     """``exposed_mm``: the widest disc of open bone over the endosteum at the hole;
-    ``cap_left_mm``: the bone left at the axis (0 when open); ``offset_mm``: the hole's axis
-    from the planned centre."""
+    ``cap_left_mm``: the thinnest bone left in the hole (0 where open); ``offset_mm``: where
+    the burr first cut from the planned centre (in the specimen's plane)."""
 
     exposed_mm: float = 0.0
     cap_left_mm: float = 0.0
@@ -324,7 +324,11 @@ class DrillingWorkpiece(Workpiece):
         poly = np.asarray(contour_xy, dtype=np.float64).reshape(-1, 2)
         centre = poly.mean(axis=0) if self._axis is None else self._axis
         exposed, _ = self.exposure(centre)
-        _, _, t, _ = self.cap_state(centre)
+        hole = (self.top_z_mm < self.truth.outer_z_mm - 0.01) & (
+            np.hypot(self._x[None, :] - centre[0], self._y[:, None] - centre[1]) <= 1.5
+        )
+        left = self.top_z_mm - self.truth.inner_z_mm - self.params.through_tol_mm
+        t = float(left[hole].min()) if hole.any() else float("nan")
         damaged = self.membrane_damaged()
         ok = exposed >= EXPOSED_MIN_MM - 1e-9
         outcome: Outcome = "membrane_damage" if damaged else ("success" if ok else "incomplete")
@@ -341,7 +345,7 @@ class DrillingWorkpiece(Workpiece):
             sim_time_s=sim_time_s,
             wall_time_s=wall_time_s,
             exposed_mm=exposed,
-            cap_left_mm=max(t, 0.0) if not ok else 0.0,
+            cap_left_mm=max(t, 0.0),
             offset_mm=float(np.hypot(*(centre - poly.mean(axis=0)))),
             breakthrough_force_n=self._break_force,
         )

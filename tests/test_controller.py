@@ -286,9 +286,7 @@ def _run_ctx(rig: ShellRig, cfg: StateAdaptiveConfig, plan: MillingPlan) -> Cont
 
 
 @pytest.mark.parametrize("plan_error_mm", [0.0, 0.05])
-def test_depth_never_exceeds_prior_plus_margin_below_the_touched_surface(
-    plan_error_mm: float,
-) -> None:
+def test_depth_never_exceeds_prior_plus_margin_below_either_surface(plan_error_mm: float) -> None:
     # The bone is far thicker than the prior: probing never shows support loss. The plan
     # lies up to plan_error_mm above the true surface (z = 0), which the survey touches.
     plan = _plan(surface_error_mm=plan_error_mm)
@@ -296,10 +294,12 @@ def test_depth_never_exceeds_prior_plus_margin_below_the_touched_surface(
     ctx = _run_ctx(rig, StateAdaptiveConfig(max_over_prior_mm=0.1, refine_step_mm=0.02), plan)
     assert ctx.state is MillingState.ABORTED
     assert ctx.fault is not None and "would exceed D_P + 0.1 mm" in ctx.fault
-    assert rig.milled.max() <= 0.30 + 0.1 + 0.005  # the survey's contact resolution
-    # where the plan lies highest the burr still reaches the limit below the bone it touched
-    high = np.cos(3 * np.linspace(0, 2 * np.pi, N, endpoint=False)) > 0.9
-    assert rig.milled[high].min() >= 0.30 + 0.1 - 0.02 - 0.005
+    # below the touched surface (the depth reference) and below the planned one alike
+    error = plan_error_mm * np.cos(3 * np.linspace(0, 2 * np.pi, N, endpoint=False))
+    tol = 0.005  # the survey's contact resolution
+    deepest = np.maximum(rig.milled, rig.milled + error)
+    assert deepest.max() <= 0.30 + 0.1 + tol
+    assert deepest.max() >= 0.30 + 0.1 - 0.02 - tol  # it got to the limit, one step short
 
 
 def test_nan_in_the_force_stream_is_a_fault() -> None:

@@ -35,8 +35,8 @@ deeper by the deflection the last pass showed at each point, from the encoders' 
 clamps a single path point once its milling thrust falls below that share of its highest
 earlier refinement thrust (a per-point breakthrough signal; docs/method.md, ninth round).
 
-Safety: depth never exceeds D_P + ``max_over_prior_mm`` anywhere (below the touched surface,
-the depth reference); the refinement that would
+Safety: depth never exceeds D_P + ``max_over_prior_mm`` anywhere (below the measured and the
+planned surface alike); the refinement that would
 is refused and the run ends in S_term with the fault recorded (the run loop then retracts).
 """
 
@@ -734,11 +734,10 @@ class StateAdaptive(MillingController):
         target = refinement_target(
             start, gamma_point, c.gamma_th, self._step(ctx), c.hanning_points, path.closed
         )
-        # The limit holds below the touched surface, the depth reference: a plan lying above
-        # it (mouse 4003's flank, 0.1 mm) is the registration's error, not thicker bone, and
-        # a cap below the plan stopped that run with 70-120 um of bone left there.
         limit = plan.thickness.depths_mm + c.max_over_prior_mm
-        if np.any(target > limit + 1e-9):
+        # The limit holds below the measured surface and below the planned one alike.
+        offset = ctx.surface_offset_mm if ctx.surface_offset_mm is not None else 0.0
+        if np.any(np.maximum(target, target - offset) > limit + 1e-9):
             ctx.fault = (
                 f"refinement would exceed D_P + {c.max_over_prior_mm} mm without termination "
                 "evidence; stopped"
@@ -781,8 +780,10 @@ class StateAdaptive(MillingController):
         c, plan = self.config, ctx.plan
         if c.clearing_pass_mm <= 0 or c.clearing_passes == 0:
             return
-        limit = plan.thickness.depths_mm + c.max_over_prior_mm  # as in refinement
-        cap = np.minimum(ctx.depth_mm + c.clearing_pass_mm, limit)
+        limit = plan.thickness.depths_mm + c.max_over_prior_mm
+        offset = ctx.surface_offset_mm if ctx.surface_offset_mm is not None else 0.0
+        # the limit below the measured surface and the planned one alike, as in refinement
+        cap = np.minimum(ctx.depth_mm + c.clearing_pass_mm, np.minimum(limit, limit + offset))
         cap = np.maximum(cap, ctx.depth_mm)
         rig.spindle.set_running(True)
         if c.through_thrust_ratio > 0.0:
@@ -799,7 +800,8 @@ class StateAdaptive(MillingController):
                 ctx.depth_mm = target
             through = ctx.through_points
             if c.through_clearing_mm > 0 and through is not None and through.any():
-                step = np.minimum(ctx.depth_mm + c.through_clearing_mm, limit)
+                deepest = np.minimum(limit, limit + offset)
+                step = np.minimum(ctx.depth_mm + c.through_clearing_mm, deepest)
                 final = np.where(through, np.maximum(step, ctx.depth_mm), ctx.depth_mm)
                 pts, idx = self._loop(ctx, final + self._pass_lag(ctx))
                 self._keep_lag(ctx, self._mill(ctx, rig, pts, idx).yield_mm)

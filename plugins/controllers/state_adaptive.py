@@ -735,7 +735,9 @@ class StateAdaptive(MillingController):
             start, gamma_point, c.gamma_th, self._step(ctx), c.hanning_points, path.closed
         )
         limit = plan.thickness.depths_mm + c.max_over_prior_mm
-        # The limit holds below the measured surface and below the planned one alike.
+        # The limit holds below the measured surface and below the planned one alike; below
+        # the measured one only, mouse 4003 milled on to dura damage instead of stopping with
+        # bone left where its plan lay 0.1 mm high (docs/method.md, eleventh round).
         offset = ctx.surface_offset_mm if ctx.surface_offset_mm is not None else 0.0
         if np.any(np.maximum(target, target - offset) > limit + 1e-9):
             ctx.fault = (

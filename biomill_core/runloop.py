@@ -16,12 +16,13 @@ from datetime import UTC, datetime
 from types import FrameType
 from typing import Any
 
+import numpy as np
 from tqdm import tqdm
 
 from biomill_core import __version__, recording
 from biomill_core.config import ROLES, RunConfig
 from biomill_core.context import ControlContext, MillingState
-from biomill_core.errors import BiomillError, ConfigError
+from biomill_core.errors import BiomillError, ConfigError, HardwareFault
 from biomill_core.interfaces import (
     Backend,
     BoundaryPerceiver,
@@ -40,7 +41,7 @@ from biomill_core.interfaces import (
 )
 from biomill_core.labelling import label_surface
 from biomill_core.registry import Registry
-from biomill_core.values import CalibrationResult, MillingPlan, RegistrationResult
+from biomill_core.values import CalibrationResult, MillingPlan, RegistrationResult, StereoPair
 
 RETURN_SPEED_MM_S = 5.0  # back from the park position to the start pose, clear of everything
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -237,6 +238,7 @@ def _run(c: Components, seed: int, max_steps: int, signals: _Signals, progress: 
         rig.arm.retract()  # image the specimen without the tool in view
         pair = rig.camera.capture()
         rig.arm.follow(home, RETURN_SPEED_MM_S)
+        check_frames(pair)
         stereo = rig.camera.calibration()
         log.drain()
         recording.stereo(rec, pair, stereo)
@@ -317,6 +319,22 @@ def _run(c: Components, seed: int, max_steps: int, signals: _Signals, progress: 
         safe_state=safe_state,
         stage_times=clock.times(),
     )
+
+
+def check_frames(pair: StereoPair) -> None:
+    """A black, saturated or covered frame (one value everywhere) or one camera's frame
+    delivered for both is a camera fault: reconstruction would match nothing, or itself."""
+    for side, image in (("left", pair.left), ("right", pair.right)):
+        px = image.pixels
+        if px.size and int(px.max()) == int(px.min()):
+            raise HardwareFault(
+                f"camera: the {side} frame is one value ({int(px.min())}) everywhere: a black, "
+                "saturated or covered camera"
+            )
+    if np.array_equal(pair.left.pixels, pair.right.pixels):
+        raise HardwareFault(
+            "camera: the left and right frames are identical: one camera's frame twice"
+        )
 
 
 def _truth(evaluator: Evaluator, rig: Rig, rec: Recorder) -> None:

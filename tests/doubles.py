@@ -104,8 +104,8 @@ class FakeFT(ForceTorqueSensor):
 
 class FakeCamera(StereoCamera):
     def capture(self) -> StereoPair:
-        img = Image(np.zeros((8, 8, 3), np.uint8))
-        return StereoPair(img, img, 0.0)
+        texture = np.random.default_rng(0).integers(0, 256, (2, 8, 8, 3), dtype=np.uint8)
+        return StereoPair(Image(texture[0]), Image(texture[1]), 0.0)
 
     def calibration(self) -> StereoCalibration:
         k = np.array([[10.0, 0, 4], [0, 10.0, 4], [0, 0, 1]])

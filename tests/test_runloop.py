@@ -131,3 +131,30 @@ def test_every_stage_is_timed_and_a_timed_recorder_passes_every_call_on() -> Non
     assert ListRecorder.log[-1] == ("close", "")
     assert any(e == "run/end: completed" for _, e in ListRecorder.log)
     assert 0 < spent.wall_s < total
+
+
+@pytest.mark.parametrize(
+    ("frames", "needle"),
+    [
+        ("black", "the left frame is one value (0) everywhere"),
+        ("twice", "the left and right frames are identical"),
+    ],
+)
+def test_a_blank_or_duplicated_camera_frame_is_a_fault_before_anything_is_milled(
+    monkeypatch: pytest.MonkeyPatch, frames: str, needle: str
+) -> None:
+    import numpy as np
+
+    from biomill_core.values import Image, StereoPair
+
+    texture = Image(np.random.default_rng(1).integers(0, 256, (8, 8, 3), dtype=np.uint8))
+    black = Image(np.zeros((8, 8, 3), np.uint8))
+    pair = (
+        StereoPair(black, texture, 0.0) if frames == "black" else StereoPair(texture, texture, 0.0)
+    )
+    monkeypatch.setattr(doubles.FakeCamera, "capture", lambda self: pair)
+    report = _run()
+    assert report.fault is not None and report.fault.startswith("capture: camera: ")
+    assert needle in report.fault
+    assert report.states == () and "reconstruct" not in " ".join(EVENTS)
+    assert report.safe_state is not None and not report.safe_state["spindle_running"]

@@ -65,7 +65,8 @@ def test_a_camera_that_stops_delivering_frames_is_a_fault(tmp_path: Path) -> Non
     sbs = write_side_by_side(tmp_path / "sbs", views)
     yaml = tmp_path / "c.yaml"
     _write_stereo_yaml(yaml)
-    cam = OpenCvStereo(OpenCvStereoConfig(left=sbs, calibration=str(yaml)), RigClock())
+    cfg = OpenCvStereoConfig(left=sbs, calibration=str(yaml), read_timeout_s=0.2)
+    cam = OpenCvStereo(cfg, RigClock())
     cam.connect()
     try:
         pair = cam.capture()

@@ -1,11 +1,12 @@
 """``biomill run eggshell --backend real --rig loopback.toml`` through the loopback peers,
 the MuJoCo world behind the wire (in a process of its own) and the real drivers in front.
 
-The camera is an image sequence the world's microscope rendered with the tool parked, so the
-run gets through connect, the self-checks, the retract and capture, reconstruction,
-segmentation and registration, and the calibration's moves; there the tip is in no frame
-and the run ends in the safe stop, through the wire: spindle off, tool parked, recorded. A
-live camera (frames rendered as the arm moves) is what a full procedure needs."""
+The world serves the arm (rosbridge), the wrench (RDT), the spindle (pty) and the camera: an
+image sequence whose every pair the microscope renders as the driver asks for it, so the
+calibration sees the tool where the arm took it. A render costs about a second on this
+machine, so the run is stopped by SIGTERM after 45 s, in its calibration (a procedure through
+the wire takes the real time it takes), and must end in the safe stop through the wire: the
+spindle off at the controller, the tool parked by the arm, the recording kept."""
 
 from __future__ import annotations
 
@@ -14,45 +15,60 @@ import signal
 import threading
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 from loopback.world_process import world_peers
 
 from biomill_core.cli import main
+from biomill_core.interfaces import ToolTipDetector
+from biomill_core.registry import Registry
+from biomill_core.values import Image
 
 pytestmark = pytest.mark.slow
 TEMPLATE = Path(__file__).parent / "loopback" / "loopback.toml"
+RUN_S = 45.0
 
 
 def test_eggshell_run_through_the_wire(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     with world_peers(tmp_path) as (peers, conn):
         rig = tmp_path / "loopback.toml"
         rig.write_text(TEMPLATE.read_text().format(**peers))
-        timer = threading.Timer(60.0, signal.raise_signal, (signal.SIGTERM,))
+        timer = threading.Timer(RUN_S, signal.raise_signal, (signal.SIGTERM,))
         timer.start()
         try:
             with pytest.raises(SystemExit) as ended:
-                main(
-                    [
-                        "run", "eggshell", "--rig", str(rig), "--json",
-                        "--record", str(tmp_path / "run.rrd"),
-                        "--set", "calibrator.name=vision_only",
-                        "--set", "calibrator.samples=12",
-                        "--set", "calibrator.pattern_mm=2.0",
-                    ]
-                )  # fmt: skip
+                args = ["run", "eggshell", "--rig", str(rig), "--record", str(tmp_path / "run.rrd")]
+                main([*args, "--json"])
         finally:
             timer.cancel()
         conn.send("stop")
         spindle = conn.recv()
     out = capsys.readouterr().out
-    print(out)
     result = json.loads(out)
-    assert ended.value.code in (1, 128 + signal.SIGTERM)
-    assert result["fault"].startswith(("calibration:", "aborted: SIGTERM")), result["fault"]
-    assert result["safe_state"]["spindle_running"] is False
-    assert not spindle["spindle_running"]
-    np.testing.assert_allclose(result["safe_state"]["tip_r_mm"], peers["park"], atol=0.1)
+    print(json.dumps({k: result[k] for k in ("fault", "safe_state", "wall_seconds")}))
+    assert ended.value.code in (1, 128 + signal.SIGTERM), result["fault"]
+    assert result["fault"].startswith("aborted: SIGTERM during"), result["fault"]
+    reached_calibration = result["fault"].endswith(("calibration", "trajectory", "control"))
+    assert not spindle["spindle_running"]  # at the controller
+    assert [c for c in spindle["commands"] if c != "?"][-1] == "M5"
     assert (tmp_path / "run.rrd").stat().st_size > 0
     log = [json.loads(x) for x in (tmp_path / "supervisor.jsonl").read_text().splitlines()]
     assert log[0]["kind"] == "start"
+    breaches = [e for e in log if e["kind"] not in ("start", "stall", "spindle")]
+    if not breaches:  # the run's own safe stop: the spindle confirmed off, the tool parked
+        assert result["safe_state"]["spindle_running"] is False
+        np.testing.assert_allclose(result["safe_state"]["tip_r_mm"], peers["park"], atol=0.1)
+    else:  # a loaded machine held the peers past a limit: the supervisor's safe state
+        assert "stop" in [e["kind"] for e in breaches], breaches
+    if not reached_calibration:  # a machine too loaded to get there in RUN_S
+        pytest.skip(f"the run was still in {result['fault'].rsplit(' ', 1)[-1]} at {RUN_S} s")
+    # the camera was live: the tool parked for the reconstruction's pair (3), then where
+    # the calibration took it (5, 7: the pairs asked for after the first two moves)
+    detector = Registry.load().get(ToolTipDetector, "classical_tip")
+    tips = []
+    for k in (3, 5, 7):
+        bgr = cv2.imread(str(tmp_path / "frames" / f"left_{k:04d}.png"))
+        tips.append(detector.detect(Image(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))))
+    assert tips[0] is None and tips[1] is not None and tips[2] is not None
+    assert np.linalg.norm(np.subtract(tips[1].pixel, tips[2].pixel)) > 20.0

@@ -11,6 +11,7 @@ from __future__ import annotations
 import concurrent.futures
 import glob
 import os
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -31,7 +32,8 @@ class OpenCvStereoConfig:
     """``left`` / ``right``: a device index ("0"), a device path, a video file, an image
     sequence ("left_%04d.png") or a stream URL; ``right = ""``: ``left`` is one side-by-side
     device (left half, right half). ``calibration``: FileStorage YAML; or
-    ``camera_info_left`` and ``camera_info_right``."""
+    ``camera_info_left`` and ``camera_info_right``. ``flush_frames``: frames each source
+    has buffered, dropped before every pair, so that a pair is taken after the request."""
 
     left: str = "0"
     right: str = ""
@@ -40,6 +42,7 @@ class OpenCvStereoConfig:
     width: Annotated[int, Ge(0), Le(16384)] = 0
     height: Annotated[int, Ge(0), Le(16384)] = 0
     read_timeout_s: Annotated[float, Gt(0.0), Le(10.0)] = 1.0
+    flush_frames: Annotated[int, Ge(0), Le(10)] = 0
     calibration: str = ""
     camera_info_left: str = ""
     camera_info_right: str = ""
@@ -67,7 +70,12 @@ class OpenCvStereoConfig:
 
 
 def _open(source: str, width: int, height: int) -> Any:
-    cap = cv2.VideoCapture(int(source) if source.isdigit() else source)
+    if source.isdigit():
+        cap = cv2.VideoCapture(int(source))
+    elif "%" in source:  # OpenCV's own sequence reader reads each file as it is grabbed
+        cap = cv2.VideoCapture(source, cv2.CAP_IMAGES)
+    else:
+        cap = cv2.VideoCapture(source)
     if not cap.isOpened():
         raise HardwareFault(f"camera: cannot open {source!r}")
     if width and height:
@@ -100,16 +108,24 @@ class OpenCvStereo(StereoCamera):
         self._pool.shutdown(wait=False, cancel_futures=True)
 
     def _grab(self, cap: Any, which: str) -> float:
-        fut = self._pool.submit(cap.grab)
-        try:
-            ok = fut.result(timeout=self.config.read_timeout_s)
-        except concurrent.futures.TimeoutError:
-            limit = self.config.read_timeout_s
-            self._dead = f"camera: the {which} camera delivered no frame within {limit} s"
-            raise HardwareFault(self._dead) from None
-        if not ok:
-            raise HardwareFault(f"camera: the {which} camera stopped delivering frames")
-        return self._clock.now()
+        """One frame, retried until ``read_timeout_s`` (a sequence not yet written, a
+        device between frames); a grab that hangs marks the camera dead."""
+        limit = self.config.read_timeout_s
+        deadline = time.monotonic() + limit
+        while True:
+            fut = self._pool.submit(cap.grab)
+            try:
+                ok = fut.result(timeout=max(0.0, deadline - time.monotonic()))
+            except concurrent.futures.TimeoutError:
+                self._dead = f"camera: the {which} camera delivered no frame within {limit} s"
+                raise HardwareFault(self._dead) from None
+            if ok:
+                return self._clock.now()
+            if time.monotonic() > deadline:
+                raise HardwareFault(
+                    f"camera: the {which} camera stopped delivering frames ({limit} s)"
+                )
+            time.sleep(0.005)
 
     def _retrieve(self, cap: Any, which: str) -> np.ndarray:
         ok, frame = cap.retrieve()
@@ -124,6 +140,9 @@ class OpenCvStereo(StereoCamera):
             raise HardwareFault(self._dead)
         if not self._caps:
             raise HardwareFault("camera: not connected")
+        for _ in range(self.config.flush_frames):  # frames buffered before the request
+            for cap in self._caps:
+                self._grab(cap, "buffered")
         if len(self._caps) == 1:
             t = self._grab(self._caps[0], "side-by-side")
             frame = self._retrieve(self._caps[0], "side-by-side")

@@ -73,6 +73,7 @@ def rig_text(peers_ports: dict[str, Any], folder: Path, supervisor: dict[str, An
         f'left = "{peers_ports["left"]}"',
         f'right = "{peers_ports["right"]}"',
         'sync = "hardware"',  # the two image sequences advance in lockstep
+        "read_timeout_s = 0.3",
         'calibration = "stereo.yaml"',
         "",
         "[arm]",

@@ -80,7 +80,8 @@ class RosbridgePeer:
 
     async def _main(self) -> None:
         self._stop = asyncio.Event()
-        async with serve(self._client, "127.0.0.1", 0) as server:
+        # no keepalive pings: a loaded machine must not close the bridge for a late pong
+        async with serve(self._client, "127.0.0.1", 0, ping_interval=None) as server:
             self.port = int(next(iter(server.sockets)).getsockname()[1])
             self._ready.set()
             await self._stop.wait()

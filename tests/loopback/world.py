@@ -31,7 +31,7 @@ class World:
         self.start = rig.arm.tip().xyz[0].copy()
         self.park = self._park_point()
         self.target: np.ndarray | None = None
-        self.latest = self._read_wrench()
+        self._sample()
 
     def _park_point(self) -> np.ndarray:
         with self.lock:
@@ -39,10 +39,9 @@ class World:
             park = self.rig.arm.tip().xyz[0].copy()
         return park
 
-    # the rosbridge peer's arm
+    # the rosbridge peer's arm: the pose of the latest period (never waits for a render)
     def pose(self) -> tuple[np.ndarray, np.ndarray]:
-        with self.lock:
-            m = self.rig.arm.pose().matrix
+        m = self.latest_pose
         return m[:3, 3].copy(), m[:3, :3].copy()
 
     def command(self, xyz_mm: np.ndarray) -> None:
@@ -50,42 +49,46 @@ class World:
 
     def tick(self) -> None:
         """One control period of the world, towards the latest target (the peer's clock)."""
-        target = self.target
-        if target is None:
-            target = self.rig.arm.tip().xyz[0]
-        with self.lock:
+        if not self.lock.acquire(blocking=False):
+            return  # the microscope is rendering: the world stands still meanwhile
+        try:
+            target = self.target if self.target is not None else self.rig.arm.tip().xyz[0]
             self.rig.arm.follow(Points(R, target[None]), FOLLOW_SPEED_MM_S)
-            self.latest = self._read_wrench()
+            self._sample()
+        finally:
+            self.lock.release()
 
     # the RDT server's source: the reading of the latest period, as a sensor samples
     def wrench(self) -> np.ndarray:
         return self.latest
 
-    def _read_wrench(self) -> np.ndarray:
+    def _sample(self) -> None:
+        """What the peers serve until the next period: the wrench and the tool pose."""
         w = self.rig.force_torque.read()
-        return np.r_[w.force_n, w.torque_nmm]
+        self.latest = np.r_[w.force_n, w.torque_nmm]
+        self.latest_pose = self.rig.arm.pose().matrix
 
     # the pty's spindle
     def spindle(self, on: bool) -> None:
         with self.lock:
             self.rig.spindle.set_running(on)
 
-    def render_sequence(self, folder: Path, frames: int) -> tuple[str, str, Path]:
-        """The microscope's view with the tool parked, as ``frames`` pairs (links to one
-        render: the specimen does not change until milling), and the lab's calibration."""
-        folder.mkdir(parents=True, exist_ok=True)
+    def render_pair(self, folder: Path, k: int) -> None:
+        """The microscope's view now as pair ``k`` of the sequences, right then left, each
+        renamed into place (a reader never sees half a file)."""
         with self.lock:
             pair = self.rig.camera.capture()
-            cal = lab_calibration(0)
-        for side, img in (("left", pair.left), ("right", pair.right)):
-            first = folder / f"{side}_0000.png"
-            cv2.imwrite(str(first), cv2.cvtColor(np.asarray(img.pixels), cv2.COLOR_RGB2BGR))
-            for i in range(1, frames):
-                os.symlink(first.name, folder / f"{side}_{i:04d}.png")
+        for side, img in (("right", pair.right), ("left", pair.left)):
+            tmp = folder / f".{side}.tmp.png"
+            cv2.imwrite(str(tmp), cv2.cvtColor(np.asarray(img.pixels), cv2.COLOR_RGB2BGR))
+            os.replace(tmp, folder / f"{side}_{k:04d}.png")
+
+    def calibration_file(self, folder: Path) -> Path:
         yaml = folder / "stereo.yaml"
-        write_opencv(yaml, cal)
-        return str(folder / "left_%04d.png"), str(folder / "right_%04d.png"), yaml
+        write_opencv(yaml, lab_calibration(0))
+        return yaml
 
     def go_home(self) -> None:
         with self.lock:
             self.rig.arm.follow(Points(R, self.start[None]), FOLLOW_SPEED_MM_S)
+            self._sample()

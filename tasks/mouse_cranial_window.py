@@ -36,6 +36,20 @@ from biomill_tasks import contour
 
 MOUSE_GAMMA_TH = 0.4944  # printed 0.4944 (local balanced accuracy 0.860, global 0.957), 2026-12-18
 
+# Mouse-specific controller settings (an extension beside the shared, egg-calibrated ones):
+# 5 um steps where a thrust drop shows a point through and everywhere in refinement, the lag
+# following the yield there, no through clearing, a 60 um clearing reach and a last probe
+# round. Adopted by a rule written before its runs on calibration scans 4000-4003: fewer
+# membrane damages than the shared settings' 3 of 4 (docs/method.md, twelfth round).
+MOUSE_CONTROLLER = {
+    "through_lag_follows_yield": True,
+    "through_step_mm": 0.005,
+    "through_clearing_mm": 0.0,
+    "clearing_pass_mm": 0.06,
+    "final_probe": True,
+    "refine_step_mm": 0.005,
+}
+
 Shape = Literal["circle", "square", "obround", "cross_suture_circle"]
 SHAPES: tuple[str, ...] = ("circle", "square", "obround", "cross_suture_circle")
 
@@ -134,7 +148,7 @@ class MouseCranialWindow(Task):
     def component_defaults(self) -> Mapping[str, Mapping[str, Any]]:
         # Gamma_th on the controller's default probe: scripts/calibrate_perception.py
         # --specimen mouse (the 12 scans the cranial experiment does not use; docs/method.md).
-        return {"controller": {"gamma_th": MOUSE_GAMMA_TH}}
+        return {"controller": {"gamma_th": MOUSE_GAMMA_TH, **MOUSE_CONTROLLER}}
 
     def outline(self) -> contour.Outline:
         c = self.config

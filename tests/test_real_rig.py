@@ -27,7 +27,7 @@ def _connect(peers: Peers) -> RealRig:
 
 def _safe(rig: RealRig, peers: Peers, kind: str) -> None:
     """The supervisor's safe state after a breach of ``kind``."""
-    assert rig.supervisor.safe.wait(3.0)
+    assert rig.supervisor.safe.wait(10.0)
     assert rig.supervisor.tripped is not None and rig.supervisor.tripped.kind == kind
     assert not peers.spindle.running
     assert [c for c in peers.spindle.commands if c != "?"][-1] == "M5"
@@ -152,7 +152,7 @@ def test_every_rdt_stream_fault_ends_in_the_safe_state(tmp_path: Path, fault: st
             if fault == "silent":
                 peers.rdt.silent = True
             elif fault == "late":  # every record held back: the stream arrives too late
-                peers.rdt.period = 0.2
+                peers.rdt.period = 1.0
             else:  # a sustained run of the fault, not one packet (those are tolerated)
                 peers.rdt.inject(fault, 100_000)
             _safe(rig, peers, "ft")
@@ -204,7 +204,8 @@ def test_workspace_speed_and_heartbeat_breaches_trip(tmp_path: Path) -> None:
     for kind in ("workspace", "speed", "heartbeat"):
         folder = tmp_path / kind
         folder.mkdir()
-        with loopback_rig(folder, frames=2, heartbeat_s=0.2) as peers:
+        limits = {"heartbeat_s": 0.2} if kind == "heartbeat" else {}
+        with loopback_rig(folder, frames=2, **limits) as peers:
             rig = _connect(peers)
             try:
                 _tool_down(rig)

@@ -109,22 +109,22 @@ class OpenCvStereo(StereoCamera):
 
     def _grab(self, cap: Any, which: str) -> float:
         """One frame, retried until ``read_timeout_s`` (a sequence not yet written, a
-        device between frames); a grab that hangs marks the camera dead."""
+        device between frames); a grab that hangs past it marks the camera dead."""
         limit = self.config.read_timeout_s
+        why = f"camera: the {which} camera stopped delivering frames (none within {limit} s)"
         deadline = time.monotonic() + limit
         while True:
             fut = self._pool.submit(cap.grab)
             try:
                 ok = fut.result(timeout=max(0.0, deadline - time.monotonic()))
             except concurrent.futures.TimeoutError:
-                self._dead = f"camera: the {which} camera delivered no frame within {limit} s"
-                raise HardwareFault(self._dead) from None
+                if not fut.done():
+                    self._dead = why
+                raise HardwareFault(why) from None
             if ok:
                 return self._clock.now()
             if time.monotonic() > deadline:
-                raise HardwareFault(
-                    f"camera: the {which} camera stopped delivering frames ({limit} s)"
-                )
+                raise HardwareFault(why)
             time.sleep(0.005)
 
     def _retrieve(self, cap: Any, which: str) -> np.ndarray:

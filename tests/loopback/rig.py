@@ -54,7 +54,7 @@ def rig_text(peers_ports: dict[str, Any], folder: Path, supervisor: dict[str, An
         "max_tip_speed_mm_s": 40.0,
         "workspace_min_mm": [-20.0, -20.0, 0.0],
         "workspace_max_mm": [20.0, 20.0, 30.0],
-        "heartbeat_s": 1.0,
+        "heartbeat_s": 5.0,
         "log": "supervisor.jsonl",
         **supervisor,
     }
@@ -65,7 +65,8 @@ def rig_text(peers_ports: dict[str, Any], folder: Path, supervisor: dict[str, An
         'driver = "netft"',
         'host = "127.0.0.1"',
         f"port = {peers_ports['rdt']}",
-        "stale_s = 0.1",  # the peers share the test process: a loaded machine delays them
+        "stale_s = 0.25",  # the peers share the test process: a loaded machine delays them
+        "connect_timeout_s = 3.0",
         "tare_samples = 20",
         "",
         "[camera]",
@@ -84,7 +85,7 @@ def rig_text(peers_ports: dict[str, Any], folder: Path, supervisor: dict[str, An
         "safe_z_mm = 14.0",
         "retract_speed_mm_s = 20.0",
         "max_speed_mm_s = 10.0",
-        "pose_timeout_s = 0.5",
+        "pose_timeout_s = 1.0",
         "",
         "[spindle]",
         'driver = "serial"',

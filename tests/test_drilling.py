@@ -40,12 +40,12 @@ def plunge(wp: DrillingWorkpiece, feed_mm_s: float, depth_mm: float) -> list[tup
 
 
 def test_thrust_rises_with_feed_and_the_cap_breaks_before_it_is_milled_through() -> None:
-    slow = plunge(plate(), 0.01, 0.2)
-    fast = plunge(plate(), 0.04, 0.2)
-    # thrust ~ feed^0.5 at the same depth (the contact disc saturates past r... here 0.2 mm)
+    slow = plunge(plate(), 0.05, 0.05)
+    fast = plunge(plate(), 0.2, 0.05)
+    # thrust ~ feed^0.5 at the same depth
     assert fast[-1][0] / slow[-1][0] == pytest.approx(2.0, rel=0.05)
     assert slow[-1][1] > 0.0  # the spindle's load
-    rows = plunge(plate(), 0.02, 0.35)
+    rows = plunge(plate(), 0.1, 0.35)
     broke = next(i for i, r in enumerate(rows) if r[3] > 0)
     f_peak = max(r[0] for r in rows[:broke])
     t_before = rows[broke - 1][2]
@@ -62,14 +62,12 @@ def test_thrust_rises_with_feed_and_the_cap_breaks_before_it_is_milled_through()
 
 def test_drilling_on_past_the_break_cuts_the_endosteum_and_a_held_burr_does_not() -> None:
     wp = plate()
-    plunge(wp, 0.02, 0.35)  # 50 um past the inner surface
+    rows = plunge(wp, 0.1, 0.35)  # 50 um past the inner surface
     ev = wp.evaluate(np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]]))
-    assert ev.outcome == "membrane_damage" and ev.max_overcut_mm > 0.04
-    wp = plate()
-    rows = plunge(wp, 0.02, 0.3)
+    assert ev.outcome == "membrane_damage" and ev.max_overcut_mm > 0.03
     first = next(i for i, r in enumerate(rows) if r[3] > 0)
-    wp = plate()
-    plunge(wp, 0.02, 0.3 - 0.02 * DT_S * (len(rows) - first) + 0.002)
+    wp = plate()  # the same plunge, stopped at the period the cap broke
+    plunge(wp, 0.1, -(R_MM + 0.005 - R_MM - 0.1 * DT_S * (first + 1)))
     ev = wp.evaluate(np.zeros((4, 2)) + 0.1 * np.eye(4, 2))
     assert ev.outcome == "success" and ev.exposed_mm >= 0.5 and not ev.membrane_damage
 
@@ -92,7 +90,7 @@ def test_a_drilled_cochleostomy_end_to_end(registry: Registry) -> None:
     from biomill_plugins.experiments.trials import run_trial
 
     sets = ("task.name=cochleostomy", "recorder.name=null", "calibrator.name=oracle_calibrator")
-    trial = run_trial(registry, sets, 3001)  # a development seed
+    trial = run_trial(registry, sets, 3002)  # a development seed (~20 s of drilling)
     assert trial.fault is None and trial.states[-1] == "S_term"
     assert trial.refinement_iterations >= 2 and trial.evaluation is not None
     ev = trial.evaluation

@@ -110,16 +110,19 @@ class DrillingWorkpiece(Workpiece):
         h = float(np.clip(self.truth.outer_z_mm[iy, ix] - self.top_z_mm[iy, ix], 0.0, radius_mm))
         return float(np.sqrt(max(2.0 * radius_mm * h - h * h, 0.0)))
 
-    def cap_stiffness(self, xy: FloatArray) -> float:
-        """k_cap (N/mm) at ``xy``: 0 once the cap is open."""
-        _, _, t, full = self.cap_state(xy)
+    def cap_stiffness(self, xy: FloatArray, cap: tuple[float, float] | None = None) -> float:
+        """k_cap (N/mm) at ``xy``: 0 once the cap is open. ``cap``: (t, H) if known."""
+        t, full = cap if cap is not None else self.cap_state(xy)[2:]
         if t <= 0.0:
             return 0.0
         lam = float(ligament.support_loss(t, max(full - self.params.through_tol_mm, 1e-3)))
         return self.local_k_b(xy) * (1.0 - lam * (1.0 - self.params.kt_ratio))
 
-    def cap_breaking_load(self, xy: FloatArray, radius_mm: float) -> float:
-        _, _, t, full = self.cap_state(xy)
+    def cap_breaking_load(
+        self, xy: FloatArray, radius_mm: float, cap: tuple[float, float] | None = None
+    ) -> float:
+        """The force (N) that breaks the cap out at ``xy``; ``cap``: (t, H) if known."""
+        t, full = cap if cap is not None else self.cap_state(xy)[2:]
         if t <= 0.0:
             return 0.0
         a = max(self.contact_radius(xy, radius_mm), 0.05)
@@ -215,7 +218,8 @@ class DrillingWorkpiece(Workpiece):
         # interference on the steep wall would misread as thrust
         delta, _ = self._footprint(p1, radius_mm, 0.5 * radius_mm)
         _, over = self._footprint(p1, radius_mm)
-        k_cap = self.cap_stiffness(xy)
+        cap = self.cap_state(xy)[2:]
+        k_cap = self.cap_stiffness(xy, cap)
         if delta <= 0.0:
             self._overcut(over)
             return DrillCut(np.zeros(3), 0, 0.0, over > m.damage_tol_mm, over)
@@ -247,7 +251,7 @@ class DrillingWorkpiece(Workpiece):
             z_c = float(p1[2]) + delta - cut  # the ball that cuts ``cut`` into the bone
             removed, cells = self._carve_ball(np.array([xy[0], xy[1], z_c]), radius_mm)
             self._near.clear()
-        if k_cap > 0.0 and force >= self.cap_breaking_load(xy, radius_mm):
+        if k_cap > 0.0 and force >= self.cap_breaking_load(xy, radius_mm, self.cap_state(xy)[2:]):
             self._break(xy, radius_mm, force)
         self.removed_mm3 += removed
         # past the inner surface where the bone is open, less the elastic deflection (the

@@ -120,7 +120,8 @@ def open_loop_depth_errors(truth: SpecimenTruth, depth_mm: float, seed: int) -> 
     iy = np.clip(np.round((py - g.y0_mm) / g.cell_mm).astype(int), 0, g.ny - 1)
     surf = truth.outer_z_mm[iy, ix]
     path_s = np.column_stack([px, py, surf - depth_mm + BURR_RADIUS_MM])
-    rig = MujocoRig(MujocoConfig(), truth, seed, microscope=False)
+    # the milling model for every kind (the rig would drill a cochlea: drilling.py)
+    rig = MujocoRig(MujocoConfig(), truth, seed, microscope=False, material=Workpiece(truth))
     # The paper's paths rest on a contact-calibrated surface, measured by the same arm's
     # encoders, which absorbs the gears' error common to the window; only its variation
     # along the circle is left. Referring the depth to the true surface instead would add

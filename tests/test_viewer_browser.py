@@ -54,11 +54,11 @@ class _Page:
         self._ws = connect(ws_url, max_size=64 * 2**20, open_timeout=10)
         self._id = 0
 
-    def call(self, method: str, **params: Any) -> dict[str, Any]:
+    def call(self, method: str, timeout_s: float = 60.0, **params: Any) -> dict[str, Any]:
         self._id += 1
         self._ws.send(json.dumps({"id": self._id, "method": method, "params": params}))
         while True:
-            msg = json.loads(self._ws.recv(timeout=60))
+            msg = json.loads(self._ws.recv(timeout=timeout_s))
             if msg.get("id") == self._id:
                 if "error" in msg:
                     raise RuntimeError(f"{method}: {msg['error']}")
@@ -135,7 +135,10 @@ def test_the_web_viewer_draws_the_recorded_scene_in_headless_chromium(tmp_path: 
         seen = 0
         while time.monotonic() < end:
             time.sleep(10)
-            png = base64.b64decode(page.call("Page.captureScreenshot")["data"])
+            # a screenshot waits for the software renderer, which the wasm's load can hold
+            # past a minute on a loaded machine: it may take what is left of LOAD_S
+            wait = max(60.0, end - time.monotonic())
+            png = base64.b64decode(page.call("Page.captureScreenshot", timeout_s=wait)["data"])
             shot.write_bytes(png)  # the artefact: the last screenshot taken
             seen = _magenta_pixels(png)
             if seen > 150:

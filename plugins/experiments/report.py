@@ -185,10 +185,11 @@ def _rates_figure(res: Results) -> tuple[str, str]:
     paper = PAPER.get(res.experiment, {})
     fig, ax = plt.subplots(figsize=(1.8 + 1.6 * len(names), 3.2))
     width = 0.8 / len(shown)
+    per_group = {g: rates(res.groups[g]) for g in names}  # once, not once per outcome
     for j, o in enumerate(shown):
         xs, ys, lo, hi = [], [], [], []
         for i, g in enumerate(names):
-            _, rate, a, b = rates(res.groups[g])[o]
+            _, rate, a, b = per_group[g][o]
             xs.append(i + (j - 1) * width)
             ys.append(rate)
             lo.append(rate - a)

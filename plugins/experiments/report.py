@@ -25,11 +25,25 @@ from biomill_plugins.experiments.stats import clopper_pearson
 
 RATES = ("success", "membrane_damage", "incomplete", "aborted", "error")
 
-# The paper's rates (Table V, Experiment IV; Experiment V's text), by experiment and group.
+# The paper's figures (Table V, Experiment IV: rates, mean refinement iterations, execution
+# minutes; Experiment V's text), by experiment and group.
 PAPER: dict[str, dict[str, dict[str, Any]]] = {
     "window": {
-        "open_loop": {"n": 20, "success": 0.25, "membrane_damage": 0.30, "incomplete": 0.45},
-        "state_adaptive": {"n": 20, "success": 1.0, "membrane_damage": 0.0, "incomplete": 0.0},
+        "open_loop": {
+            "n": 20,
+            "success": 0.25,
+            "membrane_damage": 0.30,
+            "incomplete": 0.45,
+            "sim_minutes": 16.5,
+        },
+        "state_adaptive": {
+            "n": 20,
+            "success": 1.0,
+            "membrane_damage": 0.0,
+            "incomplete": 0.0,
+            "refinement_iterations": 2.95,
+            "sim_minutes": 23.8,
+        },
     },
     "cranial": {"all shapes": {"n": 15, "success": 1.0, "membrane_damage": 0.0}},
 }

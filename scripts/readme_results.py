@@ -331,8 +331,10 @@ def run(entry: Entry, root: Path, workers: int | None, resume: bool) -> None:
     commit = _git("rev-parse", "--short", "HEAD")
     dirty = bool(_git("status", "--porcelain", "--untracked-files=no"))
     argv = [biomill, *entry.argv, "--out", str(out)]
-    argv += [*(["--workers", str(workers)] if workers is not None else [])]
-    argv += ["--resume"] if resume else []
+    if workers is not None:
+        argv += ["--workers", str(workers)]
+    if resume:
+        argv.append("--resume")
     print("running:", " ".join(argv[1:]), flush=True)
     if subprocess.run(argv, check=False).returncode != 0:
         raise InputError(f"entry {entry.name!r}: the command failed: {' '.join(argv[1:])}")

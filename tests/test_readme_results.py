@@ -8,11 +8,13 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import subprocess
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
+from typing import Any
 
 import pytest
 
@@ -165,3 +167,40 @@ def test_the_committed_manifest_names_real_options(script: ModuleType) -> None:
     assert [e.name for e in entries] == list(configs)
     for e in entries:  # each command parses as `biomill experiment` would parse it
         parse_cli_options(configs[e.experiment], list(e.argv[2:]), e.name)
+
+
+def test_run_passes_out_and_workers_and_records_the_commit(
+    script: ModuleType, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    manifest, readme = _files(tmp_path)
+    real = subprocess.run
+    ran: list[list[str]] = []
+
+    def fake(argv: list[str], **kw: Any) -> Any:
+        if argv[0] == "git":
+            return real(argv, **kw)
+        ran.append(argv[1:])  # the campaign itself: the stand-in, into --out
+        out = Path(argv[argv.index("--out") + 1])
+        _results(out.parent)
+        (out / "provenance.json").unlink()
+        return subprocess.CompletedProcess(argv, 0)
+
+    monkeypatch.setattr(script.subprocess, "run", fake)
+    root = tmp_path / "r"
+    args = ["--run", str(root), "--only", "window", "--workers", "2"]
+    assert script.main([*args, "--manifest", str(manifest), "--readme", str(readme)]) == 0
+    assert ran == [
+        [
+            *("experiment", "window", "--trials", "3", "--controller", "state_adaptive"),
+            *("--controller", "open_loop", "--out", str(root / "window"), "--workers", "2"),
+        ]
+    ]
+    record = json.loads((root / "window" / "provenance.json").read_text())
+    head = real(
+        ["git", "-C", str(SCRIPT.parent), "rev-parse", "--short", "HEAD"],
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout.strip()
+    assert record["commit"] == head and isinstance(record["dirty"], bool)
+    assert f"| {record['date']}, {head}" in readme.read_text()

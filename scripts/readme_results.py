@@ -360,8 +360,12 @@ def _git(*args: str) -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     where = ap.add_mutually_exclusive_group(required=True)
-    where.add_argument("--from", dest="source", type=Path, help="read DIR/<entry>/ as it is")
-    where.add_argument("--run", type=Path, help="run the commands into DIR/<entry>/ first")
+    where.add_argument(
+        "--from", dest="source", type=Path, metavar="DIR", help="read DIR/<entry>/ as it is"
+    )
+    where.add_argument(
+        "--run", type=Path, metavar="DIR", help="run the commands into DIR/<entry>/ first"
+    )
     ap.add_argument("--only", help="with --run: run only this entry")
     ap.add_argument("--workers", type=int, help="with --run: passed to every command")
     ap.add_argument("--resume", action="store_true", help="with --run: resume DIR/<entry>/")

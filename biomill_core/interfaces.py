@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
@@ -66,11 +66,20 @@ class Arm(ABC):
         axis, out of the tool), so a wrench in {Tool} can be expressed in {R}."""
 
     @abstractmethod
-    def follow(self, path: Points[R], speed_mm_s: float, max_force_n: float = math.inf) -> None:
+    def follow(
+        self,
+        path: Points[R],
+        speed_mm_s: float,
+        max_force_n: float = math.inf,
+        stop_when: Callable[[], bool] | None = None,
+    ) -> None:
         """Move the burr centre through ``path`` in order at ``speed_mm_s``; blocks until done.
 
         A guarded move: where the F/T force on the tool first exceeds ``max_force_n`` the arm
-        stops there and raises ``HardwareFault``."""
+        stops there and raises ``HardwareFault``. ``stop_when`` is asked once per control
+        period while the arm moves (a watch on the sensors, such as breakthrough in a
+        drilling feed); where it first answers True the arm stops there and ``follow``
+        returns without a fault."""
 
     @abstractmethod
     def retract(self) -> None:

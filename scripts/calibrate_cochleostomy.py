@@ -13,7 +13,9 @@ The rule, written before the first run (docs/method.md, "Cochleostomy: calibrati
    else p+ (catch every breakthrough; early stops are then accepted).
 3. Passive: Gamma_th stays 0.5 and drop_full = 2 x threshold. Active: Gamma_th = threshold.
 
-Prints the labelled indices and the chosen values as JSON. An evaluator's script: it reads
+Usage: ``calibrate_cochleostomy.py [PERCEIVER ...] [--set=KEY=VALUE ...]`` (the overrides
+apply to every run, e.g. ``--set=controller.refine_feed_mm_s=0.005``). Prints the labelled
+indices and the chosen values as JSON. An evaluator's script: it reads
 the simulator's truth, which no plugin does.
 """
 
@@ -35,14 +37,22 @@ from biomill_plugins.controllers.drill import StateAdaptiveDrill
 SEEDS = range(2000, 2006)
 COMMON = ["task.name=cochleostomy", "recorder.name=null", "calibrator.name=oracle_calibrator"]
 SETS = {
-    "force_breakthrough": ["perceiver.drop_full=1.0", "controller.gamma_th=1.0"],
+    # detection off: the feed is not watched either (the watch only ends a detecting layer)
+    "force_breakthrough": [
+        "perceiver.drop_full=1.0",
+        "controller.gamma_th=1.0",
+        "controller.watch_feed=false",
+    ],
     "reference_stiffness": ["perceiver.name=reference_stiffness", "controller.gamma_th=1.0"],
 }
 
 
-def labelled(registry: Registry, perceiver: str, seed: int) -> list[tuple[float, bool]]:
-    """(index, cap broken) of every perception of one run."""
-    cfg = resolve(registry, apply_overrides({}, [*COMMON, *SETS[perceiver], f"seed={seed}"]))
+def labelled(
+    registry: Registry, perceiver: str, seed: int, extra: list[str]
+) -> list[tuple[float, bool]]:
+    """(index, cap broken) of every perception of one run; ``extra``: more overrides."""
+    sets = [*COMMON, *SETS[perceiver], *extra, f"seed={seed}"]
+    cfg = resolve(registry, apply_overrides({}, sets))
     comp = build(registry, cfg)
     seen: list[tuple[float, bool]] = []
     after = [0]
@@ -58,7 +68,7 @@ def labelled(registry: Registry, perceiver: str, seed: int) -> list[tuple[float,
             if after[0] >= 3 and not context.state.terminal:
                 context.enter(MillingState.TERM)
 
-    StateAdaptiveDrill.step = step  # type: ignore[method-assign]
+    StateAdaptiveDrill.step = step  # type: ignore[method-assign,assignment]
     try:
         run_procedure(comp, seed)
     finally:
@@ -77,12 +87,14 @@ def threshold(rows: list[list[tuple[float, bool]]]) -> dict[str, Any]:
 
 def main() -> None:
     registry = Registry.load()
-    which = sys.argv[1:] or list(SETS)
+    args = sys.argv[1:]
+    extra = [a.removeprefix("--set=") for a in args if a.startswith("--set=")]
+    which = [a for a in args if not a.startswith("--set=")] or list(SETS)
     out: dict[str, Any] = {}
     for name in which:
         rows = []
         for s in SEEDS:
-            rows.append(labelled(registry, name, s))
+            rows.append(labelled(registry, name, s, extra))
             print(
                 json.dumps({name: s, "seen": [[round(g, 3), b] for g, b in rows[-1]]}), flush=True
             )

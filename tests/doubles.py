@@ -6,7 +6,7 @@ They live in tests/ only; nothing here is registered as a plugin of the installe
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -83,7 +83,13 @@ class FakeArm(Arm):
             Tool, R, np.diag([1.0, -1.0, -1.0, 1.0]) + np.c_[np.zeros((4, 3)), [*self._tip, 0.0]]
         )
 
-    def follow(self, path: Points[R], speed_mm_s: float, max_force_n: float = math.inf) -> None:
+    def follow(
+        self,
+        path: Points[R],
+        speed_mm_s: float,
+        max_force_n: float = math.inf,
+        stop_when: Callable[[], bool] | None = None,
+    ) -> None:
         EVENTS.append(f"follow {len(path)}")
         self._tip = path.xyz[-1].copy()
 
@@ -161,7 +167,13 @@ class TracedArm(FakeArm):
         super().__init__()
         self._rig = rig
 
-    def follow(self, path: Points[R], speed_mm_s: float, max_force_n: float = math.inf) -> None:
+    def follow(
+        self,
+        path: Points[R],
+        speed_mm_s: float,
+        max_force_n: float = math.inf,
+        stop_when: Callable[[], bool] | None = None,
+    ) -> None:
         start = self._tip.copy()
         super().follow(path, speed_mm_s, max_force_n)
         rig = self._rig

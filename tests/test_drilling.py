@@ -3,14 +3,21 @@
 from __future__ import annotations
 
 from dataclasses import replace
+from types import SimpleNamespace
+from typing import cast
 
 import numpy as np
 import pytest
 
+from biomill_core.context import ControlContext
+from biomill_core.interfaces import Rig
 from biomill_core.registry import Registry
+from biomill_core.values import MillingSample, Wrench
 from biomill_hardware.material import ligament
 from biomill_hardware.material.drilling import DrillingWorkpiece
 from biomill_hardware.material.params import draw_material
+from biomill_plugins.controllers.drill import FeedWatch
+from biomill_plugins.perception.breakthrough import ForceBreakthrough, ForceBreakthroughConfig
 from biomill_hardware.specimens.common import flat_plate
 
 R_MM, T_MM, DT_S = 0.5, 0.3, 0.01
@@ -83,6 +90,40 @@ def test_the_cap_softens_as_it_thins_and_a_still_burr_can_break_it() -> None:
     load = wp.cap_breaking_load(np.zeros(2), R_MM)
     forces = [wp.probe(np.array([0.0, 0.0, -0.29 + R_MM - d]), R_MM)[2] for d in (1e-4, 1e-3, 1e-2)]
     assert forces[0] < load and wp._breaks == 1 and forces[-1] == 0.0
+
+
+class _Stream:
+    """An F/T stream whose readings arrive one per call of ``tick``."""
+
+    def __init__(self, thrust_n: list[float]) -> None:
+        self.all = [
+            Wrench(np.array([0.0, 0.0, -f]), np.array([0.0, 0.0, 0.5 * f]), 0.01 * (i + 1))
+            for i, f in enumerate(thrust_n)
+        ]
+        self.n = 0
+
+    def stream(self, since_s: float) -> list[Wrench]:
+        return [w for w in self.all[: self.n] if w.time_s > since_s + 1e-12]
+
+
+def test_the_feed_watch_stops_a_layer_in_the_period_the_thrust_and_torque_collapse() -> None:
+    from test_controller import _plan
+
+    ft = _Stream([0.3] * 20 + [0.0] * 10)
+    rig = cast(Rig, SimpleNamespace(force_torque=ft))
+    context = ControlContext(_plan())
+    context.passes = 1  # the layer before ended its feed at the same thrust
+    context.milling.extend(MillingSample(0, 1, w) for w in _Stream([0.3] * 20).all)
+    watch = FeedWatch(context, rig, ForceBreakthrough(ForceBreakthroughConfig()), 0.554)
+    stop = watch.begin(0.0)
+    fired = []
+    for _ in range(30):
+        ft.n += 1
+        fired.append(stop())
+    first = fired.index(True)
+    # the 5-reading moving average has fallen 55 % three readings into the collapse
+    assert not any(fired[:first]) and first == 22
+    assert len(watch.through(1.0)) == 30 and all(s.pass_index == 2 for s in watch.samples)
 
 
 @pytest.mark.slow

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -163,7 +164,13 @@ class _StepwiseArm(Arm):
     def pose(self) -> Transform[Tool, R]:
         return self._arm.pose()
 
-    def follow(self, path: Points[R], speed_mm_s: float, max_force_n: float = np.inf) -> None:
+    def follow(
+        self,
+        path: Points[R],
+        speed_mm_s: float,
+        max_force_n: float = np.inf,
+        stop_when: Callable[[], bool] | None = None,
+    ) -> None:
         self._arm.follow(path, speed_mm_s, max_force_n)
 
     def retract(self) -> None:

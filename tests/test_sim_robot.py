@@ -216,6 +216,24 @@ def test_ft_stream_and_guarded_move(egg: SpecimenTruth) -> None:
     rig.close()
 
 
+def test_a_watched_move_stops_where_its_condition_first_holds(egg: SpecimenTruth) -> None:
+    """``stop_when`` is asked once per control period; the arm stops in the period it first
+    answers True and ``follow`` returns at once, without a fault."""
+    rig, far = _loaded_rig_above_the_site(egg, np.zeros(3))
+    start, t0 = rig.arm.tip().xyz[0], rig.now_s()
+    asked = [0]
+
+    def stop() -> bool:
+        asked[0] += 1
+        return asked[0] == 10
+
+    rig.arm.follow(Points(R, far.xyz + np.array([[1.0, 0.0, 0.0]])), 2.0, stop_when=stop)
+    assert asked[0] == 10 and rig.now_s() - t0 == pytest.approx(0.10, abs=1e-9)
+    moved = float(np.linalg.norm(rig.arm.tip().xyz[0] - start))
+    assert 0.1 < moved < 0.3  # 10 periods of 0.02 mm of the 1 mm move, and the servo's lag
+    rig.close()
+
+
 def test_encoder_stream_reports_the_servo_yield(egg: SpecimenTruth) -> None:
     """The controller's buffer holds the encoders' burr position at every F/T reading's time;
     under a steady load it sits off the commanded line by the servo's compliance x force."""

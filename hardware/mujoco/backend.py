@@ -321,9 +321,16 @@ class _Engine:
                 "F/T", float(self.data.time) - self.ft_last_t, self.config.ft_stale_s
             )
 
-    def track(self, knots_mm: FloatArray, speed_mm_s: float, max_force_n: float = math.inf) -> None:
+    def track(
+        self,
+        knots_mm: FloatArray,
+        speed_mm_s: float,
+        max_force_n: float = math.inf,
+        stop_when: Callable[[], bool] | None = None,
+    ) -> None:
         """Move the burr through ``knots_mm`` (K, 3) in {R} at ``speed_mm_s``; stop and raise
-        ``HardwareFault`` where the tared F/T force first exceeds ``max_force_n``."""
+        ``HardwareFault`` where the tared F/T force first exceeds ``max_force_n``; stop and
+        return (no settle: the caller acts at once) where ``stop_when()`` first holds."""
         cfg = self.config
         start = self.kin.burr_pose(self.q_cmd)[0] * 1000.0
         pts = np.vstack([start[None], knots_mm])
@@ -375,10 +382,15 @@ class _Engine:
                             raise HardwareFault(
                                 f"guarded move: force {f:.2f} N over the limit {max_force_n} N"
                             )
+                    stop = stop_when is not None and stop_when()
                 except HardwareFault:  # a guard or a device's fault: stop where it is
                     self.q_cmd = q_t[k].copy()
                     self.servo.command(self.q_cmd, None)
                     raise
+                if stop:
+                    self.q_cmd = q_t[k].copy()
+                    self.servo.command(self.q_cmd, None)
+                    return
             self.q_cmd = q_t[-1].copy()
         n_settle = round(cfg.settle_s / cfg.control_dt_s)
         for _ in range(n_settle):
@@ -506,7 +518,13 @@ class MujocoArm(Arm):
         m[:3, 3] = p * 1000.0
         return Transform(Tool, R, m)
 
-    def follow(self, path: Points[R], speed_mm_s: float, max_force_n: float = math.inf) -> None:
+    def follow(
+        self,
+        path: Points[R],
+        speed_mm_s: float,
+        max_force_n: float = math.inf,
+        stop_when: Callable[[], bool] | None = None,
+    ) -> None:
         e = self._engine
         if e.closed:
             raise HardwareFault("the rig is closed")
@@ -523,7 +541,7 @@ class MujocoArm(Arm):
             raise InputError("follow: path has non-finite points")
         if not max_force_n > 0.0:
             raise InputError(f"follow: max_force_n must be > 0, got {max_force_n}")
-        e.track(xyz, float(speed_mm_s), float(max_force_n))
+        e.track(xyz, float(speed_mm_s), float(max_force_n), stop_when)
 
     def step_through(
         self, path: Points[R], speed_mm_s: float, axis: FloatArray, stop_above_n: float

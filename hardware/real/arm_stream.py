@@ -146,7 +146,13 @@ class StreamingArm(Arm):
         return TipTrace(rows[:, 0].copy(), Points(R, rows[:, 1:4].copy()))
 
     # ------------------------------------------------------------ motion
-    def follow(self, path: Points[R], speed_mm_s: float, max_force_n: float = math.inf) -> None:
+    def follow(
+        self,
+        path: Points[R],
+        speed_mm_s: float,
+        max_force_n: float = math.inf,
+        stop_when: Callable[[], bool] | None = None,
+    ) -> None:
         if path.frame is not R:
             raise InputError(f"follow: path must be in {{R}}, got {{{path.frame.symbol}}}")
         limit = self.motion.max_speed_mm_s
@@ -159,7 +165,7 @@ class StreamingArm(Arm):
             return
         if not np.all(np.isfinite(xyz)):
             raise InputError("follow: path has non-finite points")
-        self._move(xyz, speed_mm_s, max_force_n, self.guard)
+        self._move(xyz, speed_mm_s, max_force_n, self.guard, stop_when)
 
     def retract(self) -> None:
         """Back out along the tool axis, rise to ``safe_z_mm``, then go to ``park_mm``."""
@@ -192,14 +198,26 @@ class StreamingArm(Arm):
             self._halt.set()  # nothing moves after the supervisor's retreat
             self._motion_lock.release()
 
-    def _move(self, xyz: FloatArray, speed: float, max_force_n: float, guard: Guard | None) -> None:
+    def _move(
+        self,
+        xyz: FloatArray,
+        speed: float,
+        max_force_n: float,
+        guard: Guard | None,
+        stop_when: Callable[[], bool] | None = None,
+    ) -> None:
         if self._halt.is_set():
             raise HardwareFault(self.fault() or "arm: halted by the supervisor")
         with self._motion_lock:
-            self._stream(xyz, speed, max_force_n, guard)
+            self._stream(xyz, speed, max_force_n, guard, stop_when)
 
     def _stream(
-        self, xyz: FloatArray, speed: float, max_force_n: float, guard: Guard | None
+        self,
+        xyz: FloatArray,
+        speed: float,
+        max_force_n: float,
+        guard: Guard | None,
+        stop_when: Callable[[], bool] | None = None,
     ) -> None:
         self._fresh()
         start = self._target if self._target is not None else self.tip().xyz[0]
@@ -219,11 +237,13 @@ class StreamingArm(Arm):
             self._fresh()  # no target while the arm is not seen
             if guard is not None:
                 guard(max_force_n)
+            if stop_when is not None and stop_when():
+                break  # stop where the last target was sent (the arm is there or nearly)
             self._send(target, rot)
             self._target = target
             t_next += dt
             time.sleep(max(0.0, t_next - time.monotonic()))
-        end = targets[-1]
+        end = self._target if self._target is not None else targets[-1]
 
         def arrived() -> bool:
             got = self.latest()

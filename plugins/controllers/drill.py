@@ -17,7 +17,9 @@ S_perc  passive perceiver: the F/T samples of the layers while they fed (Coulson
         S_refi; past D_P + ``max_over_prior_mm`` or ``max_refinements``: S_term (fault noted)
 S_refi  one layer at ``refine_feed_mm_s``, its depth shrinking as the cap thins by the prior:
         Delta = clip(``refine_fraction`` (D_P - d), ``min_layer_mm``, ``max_layer_mm``);
-        then S_perc
+        then S_perc. A passive perceiver also watches a judged layer as it feeds
+        (``watch_feed``): the feed stops in the control period where it reads breakthrough,
+        as Coulson's robot stops the drill, instead of finishing the layer past it
 S_term  spindle off (the run loop retracts)
 
 ``open_loop_drill``: from the contact, drill to D_P at ``feed_mm_s`` and stop.
@@ -25,6 +27,7 @@ S_term  spindle off (the run loop retracts)
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Annotated, Any
 
@@ -107,16 +110,21 @@ def drill_to(
     feed_mm_s: float,
     max_force_n: float,
     start: FloatArray | None = None,
-) -> tuple[float, float]:
+    watch: Callable[[float], Callable[[], bool]] | None = None,
+) -> tuple[float, float, float]:
     """Feed the burr centre (spindle on; guarded) from ``start`` (reached at 1 mm/s; None:
-    from where it is) to ``end``; the rig times at which the feed began and ended."""
+    from where it is) to ``end``; the rig times at which the feed began and ended, and how
+    far short of ``end`` it ended (mm). ``watch(t0)``: a stop condition for the feed begun
+    at ``t0`` (it ends the feed early)."""
     rig.spindle.set_running(True)
     if start is not None:
         rig.arm.follow(Points(R, start[None]), 1.0, max_force_n)
     here = rig.arm.tip().xyz[0]
     t0 = rig.now_s()
-    rig.arm.follow(Points(R, end[None]), feed_mm_s, max_force_n)
-    return t0, t0 + float(np.linalg.norm(end - here)) / feed_mm_s
+    stop = watch(t0) if watch is not None else None
+    rig.arm.follow(Points(R, end[None]), feed_mm_s, max_force_n, stop)
+    t1 = t0 + float(np.linalg.norm(end - here)) / feed_mm_s
+    return t0, min(t1, rig.now_s()), max(t1 - rig.now_s(), 0.0) * feed_mm_s
 
 
 BACK_OFF_MM = 0.01
@@ -141,6 +149,9 @@ class DrillConfig:
     probe_depth_mm: Annotated[float, Gt(0.0), Le(0.1)] = 0.05
     max_tilt_deg: Annotated[float, Ge(0.0), Le(90.0)] = 60.0
     max_drilling_force_n: Annotated[float, Gt(0.0), Le(20.0)] = 5.0
+    # a passive perceiver watches each judged layer as it feeds and stops it at breakthrough
+    # (Coulson's robot stops the drill there); False: the layer is judged once it has fed
+    watch_feed: bool = True
     contact: ContactSettings = field(
         default_factory=lambda: ContactSettings(step_mm=0.002, fine_step_mm=0.0005)
     )
@@ -152,6 +163,38 @@ class DrillContext(ControlContext):
 
     axis: DrillAxis | None = None
     floor: FloatArray | None = None  # the burr centre at the last probe's contact
+
+
+class FeedWatch:
+    """A layer's stop condition: the perceiver's judgement of the layer's readings so far,
+    with the previous layer's (its end level), at every control period."""
+
+    def __init__(
+        self, context: ControlContext, rig: Rig, perceiver: BoundaryPerceiver, gamma_th: float
+    ) -> None:
+        self.previous = [s for s in context.milling if s.pass_index == context.passes]
+        self.index = context.passes + 1
+        self.rig, self.perceiver, self.gamma_th = rig, perceiver, gamma_th
+        self.samples: list[MillingSample] = []
+        self.last = 0.0
+
+    def begin(self, t0: float) -> Callable[[], bool]:
+        self.last = t0
+        return self.stop
+
+    def stop(self) -> bool:
+        new = self.rig.force_torque.stream(self.last)
+        if not new:
+            return False
+        self.last = new[-1].time_s
+        self.samples.extend(MillingSample(0, self.index, w) for w in new)
+        est = self.perceiver.estimate([], self.previous + self.samples)
+        return est.gamma_trans >= self.gamma_th
+
+    def through(self, t1: float) -> list[MillingSample]:
+        """The layer's readings up to ``t1``, those the watch has not seen read now."""
+        self.stop()
+        return [s for s in self.samples if s.wrench.time_s <= t1]
 
 
 class StateAdaptiveDrill(MillingController):
@@ -192,12 +235,25 @@ class StateAdaptiveDrill(MillingController):
             if context.floor is not None:
                 start = context.floor - BACK_OFF_MM * ax.direction
                 context.floor = None
-            t0, t1 = drill_to(
-                rig, ax.centre(d + delta, r), c.refine_feed_mm_s, c.max_drilling_force_n, start
+            judged = not perceiver.needs_probes and context.refinement_iterations >= 1
+            watch = None
+            if c.watch_feed and judged:
+                watch = FeedWatch(context, rig, perceiver, c.gamma_th)
+            t0, t1, short = drill_to(
+                rig,
+                ax.centre(d + delta, r),
+                c.refine_feed_mm_s,
+                c.max_drilling_force_n,
+                start,
+                watch.begin if watch is not None else None,
             )
-            feeding = [w for w in rig.force_torque.stream(t0) if w.time_s <= t1]
             context.passes += 1
-            context.milling.extend(MillingSample(0, context.passes, w) for w in feeding)
+            if watch is not None:  # the readings it judged (a reading is read once)
+                context.milling.extend(watch.through(t1))
+            else:
+                feeding = [w for w in rig.force_torque.stream(t0) if w.time_s <= t1]
+                context.milling.extend(MillingSample(0, context.passes, w) for w in feeding)
+            delta -= short  # where the watch ended the feed early
             context.depth_mm = np.full_like(context.depth_mm, d + delta)
             context.refinement_iterations += 1
             context.enter(MillingState.PERC)

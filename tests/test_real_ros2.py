@@ -50,6 +50,28 @@ def test_follow_streams_targets_and_retract_parks() -> None:
             arm.close()
 
 
+def test_a_watched_move_stops_where_its_condition_first_holds() -> None:
+    """The host asks ``stop_when`` before each streamed target; the move ends at the last
+    target sent, without a fault."""
+    world = PointArm()
+    with RosbridgePeer(world) as peer:
+        arm = _arm(peer)
+        try:
+            arm.follow(Points(R, np.array([[0.0, 0.0, 10.0]])), 5.0)
+            sent = len(world.targets)
+            asked = [0]
+
+            def stop() -> bool:
+                asked[0] += 1
+                return asked[0] == 11
+
+            arm.follow(Points(R, np.array([[2.0, 0.0, 10.0]])), 5.0, stop_when=stop)
+            assert asked[0] == 11 and len(world.targets) - sent == 10
+            np.testing.assert_allclose(arm.tip().xyz[0], [0.5, 0.0, 10.0], atol=ARRIVE_MM)
+        finally:
+            arm.close()
+
+
 def test_a_bridge_that_disconnects_mid_path_stops_the_move() -> None:
     with RosbridgePeer(PointArm()) as peer:
         arm = _arm(peer)

@@ -138,6 +138,56 @@ def test_images_carry_sensor_noise_of_the_stated_size() -> None:
     handles.close()
 
 
+def _optical_blur_numpy(
+    img: np.ndarray, depth_mm: np.ndarray, cfg: ms.MicroscopeConfig
+) -> np.ndarray:
+    """The defocus blur's first, NumPy form (full-frame weights per level), kept as the
+    reference of the compiled mix."""
+    nz = cfg.noise
+    sig = np.sqrt(ms._defocus_sigma_px(depth_mm, cfg) ** 2 + nz.blur_sigma_px**2)
+    levels = np.unique(np.array([max(s, nz.blur_sigma_px) for s in ms._BLUR_LEVELS], np.float32))
+    sig = np.clip(sig, levels[0], levels[-1])
+    lo = max(int(np.searchsorted(levels, float(sig.min()), side="right")) - 1, 0)
+    hi = min(int(np.searchsorted(levels, float(sig.max()), side="left")), len(levels) - 1)
+    out = np.zeros_like(img)
+    for i in range(lo, hi + 1):
+        up = (sig - levels[i - 1]) / (levels[i] - levels[i - 1]) if i > 0 else 1.0
+        down = (levels[i + 1] - sig) / (levels[i + 1] - levels[i]) if i + 1 < len(levels) else 1.0
+        w = np.clip(np.minimum(up, down), 0.0, 1.0).astype(np.float32)
+        out += cv2.GaussianBlur(img, (0, 0), float(levels[i])) * w[..., None]
+    return out
+
+
+def test_compiled_defocus_blur_is_bit_identical_to_the_numpy_form() -> None:
+    cfg = ms.MicroscopeConfig()
+    rng = np.random.default_rng(3)
+    img = (rng.random((90, 120, 3)) * 255.0).astype(np.float32)
+    # depths from 60 to 200 mm: every blur level, and pixels exactly at the working
+    # distance (sigma at the lowest level: one weight of 1, its neighbour's 0)
+    depth = rng.uniform(60.0, 200.0, (90, 120)).astype(np.float32)
+    depth[::7, ::5] = cfg.working_distance_mm
+    scratch: dict[str, np.ndarray] = {}
+    for d in (depth, np.clip(depth, 110.0, 130.0)):  # all levels; only the lowest few
+        want = _optical_blur_numpy(img, d, cfg)
+        for _ in range(2):  # a fresh stack buffer, then the kept one
+            got = ms._optical_blur(img, d, cfg, scratch)
+            assert got.dtype == np.float32
+            assert np.array_equal(got.view(np.uint32), want.view(np.uint32))
+    # sigmas exactly at each level and just beside it, the compiled mix alone
+    levels = np.array([0.6, 0.8, 1.2, 1.8, 2.6, 3.6], np.float32)
+    sig = np.concatenate([levels, np.nextafter(levels, 0), np.nextafter(levels, 9)])
+    sig = np.clip(sig, levels[0], levels[-1]).astype(np.float32).reshape(1, -1)
+    blurred = rng.random((6, 1, sig.shape[1], 3)).astype(np.float32)
+    want = np.zeros((1, sig.shape[1], 3), np.float32)
+    for i in range(6):
+        up = (sig - levels[i - 1]) / (levels[i] - levels[i - 1]) if i > 0 else 1.0
+        down = (levels[i + 1] - sig) / (levels[i + 1] - levels[i]) if i < 5 else 1.0
+        want += blurred[i] * np.clip(np.minimum(up, down), 0.0, 1.0).astype(np.float32)[..., None]
+    got = np.zeros_like(want)
+    ms._mix_levels(blurred, sig, levels, 0, got)
+    assert np.array_equal(got.view(np.uint32), want.view(np.uint32))
+
+
 def test_update_surface_shows_grooves_and_the_membrane() -> None:
     truth = ms.synthetic_truth(size_mm=(8.0, 8.0))
     model, data, handles = _scene(truth)

@@ -34,6 +34,7 @@ from typing import Any
 
 import cv2
 import mujoco
+import numba
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -217,6 +218,7 @@ class MicroscopeHandles:
     _renderer_model: Any = None
     _maps: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
     _prnu: dict[str, np.ndarray] = field(default_factory=dict)
+    _scratch: dict[str, np.ndarray] = field(default_factory=dict)
 
     @property
     def truths(self) -> tuple[CameraTruth, CameraTruth]:
@@ -476,11 +478,45 @@ def _defocus_sigma_px(depth_mm: np.ndarray, cfg: MicroscopeConfig) -> np.ndarray
     return np.asarray(b_mm / cfg.pixel_mm / 4.0, dtype=np.float32)
 
 
+@numba.njit(cache=True, nogil=True)
+def _mix_levels(
+    blurred: np.ndarray, sig: np.ndarray, levels: np.ndarray, lo: int, out: np.ndarray
+) -> None:
+    """``out`` (zeros, (H, W, C) float32) += the hat weight of each level ``lo + k`` at each
+    pixel's ``sig`` times ``blurred[k]``: the weights of the NumPy form (float32,
+    ``clip(min(up, down), 0, 1)``), levels in ascending order, a zero weight skipped (it adds
+    an exact zero: blurs of a non-negative image are non-negative)."""
+    one = np.float32(1.0)
+    zero = np.float32(0.0)
+    n = levels.shape[0]
+    for y in range(sig.shape[0]):
+        for x in range(sig.shape[1]):
+            s = sig[y, x]
+            # only the two levels around s can weigh more than zero (the others' up or down
+            # is <= 0): j with levels[j] <= s < levels[j + 1]
+            j = 0
+            while j + 1 < n and levels[j + 1] <= s:
+                j += 1
+            for i in range(max(j, lo), min(j + 1, lo + blurred.shape[0] - 1) + 1):
+                k = i - lo
+                up = (s - levels[i - 1]) / (levels[i] - levels[i - 1]) if i > 0 else one
+                down = (levels[i + 1] - s) / (levels[i + 1] - levels[i]) if i + 1 < n else one
+                w = min(max(min(up, down), zero), one)
+                if w > zero:
+                    for c in range(out.shape[2]):
+                        out[y, x, c] += blurred[k, y, x, c] * w
+
+
 def _optical_blur(
-    img: np.ndarray, depth_mm: np.ndarray | None, cfg: MicroscopeConfig
+    img: np.ndarray,
+    depth_mm: np.ndarray | None,
+    cfg: MicroscopeConfig,
+    scratch: dict[str, np.ndarray] | None = None,
 ) -> np.ndarray:
     """Diffraction (a fixed Gaussian) combined with the depth-dependent defocus: each pixel
-    interpolates linearly between the two nearest of a stack of Gaussian blurs."""
+    of ``img`` (H, W, C) float32 interpolates linearly between the two nearest of a stack of
+    Gaussian blurs. ``scratch`` keeps the stack's buffer between frames (allocating it
+    afresh, ~90 MB, cost ~20 ms a frame in page faults)."""
     nz = cfg.noise
     if depth_mm is None or not nz.defocus:
         if nz.blur_sigma_px <= 0:
@@ -493,13 +529,20 @@ def _optical_blur(
     hi = min(int(np.searchsorted(levels, float(sig.max()), side="left")), len(levels) - 1)
     if hi == lo:
         return np.asarray(cv2.GaussianBlur(img, (0, 0), float(levels[lo])))
+    # Every level's blur, then each pixel's mix in one compiled pass (_mix_levels): the same
+    # float32 operations in the same order as the NumPy form, which spent ~0.1 s a frame on
+    # its full-frame weight arrays (docs/performance.md, "The calibration's frames").
+    shape = (len(levels), *img.shape)
+    stack = scratch.get("blur_stack") if scratch is not None else None
+    if stack is None or stack.shape != shape:
+        stack = np.empty(shape, np.float32)
+        if scratch is not None:
+            scratch["blur_stack"] = stack
+    blurred = stack[: hi - lo + 1]
+    for k in range(hi - lo + 1):
+        cv2.GaussianBlur(img, (0, 0), float(levels[lo + k]), dst=blurred[k])
     out = np.zeros_like(img)
-    for i in range(lo, hi + 1):
-        # the linear-interpolation ("hat") weight of level i at each pixel's sigma
-        up = (sig - levels[i - 1]) / (levels[i] - levels[i - 1]) if i > 0 else 1.0
-        down = (levels[i + 1] - sig) / (levels[i + 1] - levels[i]) if i + 1 < len(levels) else 1.0
-        w = np.clip(np.minimum(up, down), 0.0, 1.0).astype(np.float32)
-        out += cv2.GaussianBlur(img, (0, 0), float(levels[i])) * w[..., None]
+    _mix_levels(blurred, np.ascontiguousarray(sig), levels, lo, out)
     return out
 
 
@@ -519,7 +562,7 @@ def sensor_image(
     if not nz.enabled:
         img = cv2.remap(ideal, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         return np.asarray(img, dtype=np.uint8)
-    f = _optical_blur(ideal.astype(np.float32), depth_mm, cfg)
+    f = _optical_blur(ideal.astype(np.float32), depth_mm, cfg, handles._scratch)
     f = cv2.remap(f, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     sites = _bayer_mosaic(f) if nz.bayer else f
     gain = _prnu_pattern(handles._prnu, name, cfg)
@@ -675,6 +718,7 @@ class _Optics:
     config: MicroscopeConfig
     _maps: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
     _prnu: dict[str, np.ndarray] = field(default_factory=dict)
+    _scratch: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 def _calibration_scene(cfg: MicroscopeConfig, board: Checkerboard) -> mujoco.MjSpec:

@@ -188,6 +188,38 @@ def test_compiled_defocus_blur_is_bit_identical_to_the_numpy_form() -> None:
     assert np.array_equal(got.view(np.uint32), want.view(np.uint32))
 
 
+def test_compiled_exposure_is_bit_identical_to_the_numpy_form() -> None:
+    nz = ms.SensorNoise()
+    rng = np.random.default_rng(4)
+    to_e, read2 = np.float32(nz.full_well_e / 255.0), np.float32(nz.read_noise_e**2)
+    to_dn = np.float32(255.0 / nz.full_well_e)
+    # a million photosites: a changed rounding shows in the digital numbers only near a half
+    for shape in ((1000, 1000), (300, 400, 3)):  # Bayer photosites; three channels
+        sites = (rng.random(shape) * 270.0 - 5.0).astype(np.float32)  # clipped at both ends
+        gain = (1.0 + nz.prnu * rng.standard_normal(shape[:2])).astype(np.float32)
+        z = rng.standard_normal(shape, dtype=np.float32)
+        # the NumPy form sensor_image had
+        e = sites * (nz.full_well_e / 255.0) * (gain if sites.ndim == 2 else gain[..., None])
+        e = np.maximum(e, 0.0)
+        noisy = e + np.sqrt(e + nz.read_noise_e**2) * z
+        want = np.clip(np.rint(noisy * (255.0 / nz.full_well_e)), 0, 255).astype(np.uint8)
+        got = np.empty(shape, np.uint8)
+        s3, z3, got3 = (
+            (sites[..., None], z[..., None], got[..., None]) if len(shape) == 2 else (sites, z, got)
+        )
+        ms._expose(s3, gain, z3, to_e, read2, to_dn, got3)
+        assert np.array_equal(got, want)
+    # halves round to even, and the clip
+    halves = np.array([[0.5, 1.5, 2.5, 254.5, 255.5, -3.0, 300.0]], np.float32)
+    got = np.empty(halves.shape, np.uint8)
+    one, nil = np.float32(1.0), np.float32(0.0)
+    ms._expose(
+        halves[..., None], np.ones((1, 7), np.float32), np.zeros((1, 7, 1), np.float32),
+        one, nil, one, got[..., None],
+    )  # fmt: skip
+    assert np.array_equal(got, [[0, 2, 2, 254, 255, 0, 255]])
+
+
 def test_update_surface_shows_grooves_and_the_membrane() -> None:
     truth = ms.synthetic_truth(size_mm=(8.0, 8.0))
     model, data, handles = _scene(truth)

@@ -546,6 +546,31 @@ def _optical_blur(
     return out
 
 
+@numba.njit(cache=True, nogil=True)
+def _expose(
+    sites: np.ndarray,
+    gain: np.ndarray,
+    z: np.ndarray,
+    to_e: np.float32,
+    read2: np.float32,
+    to_dn: np.float32,
+    out: np.ndarray,
+) -> None:
+    """``out`` (uint8, as ``sites`` (H, W, C) float32): electrons = max(sites to_e gain, 0)
+    with shot and read noise sqrt(electrons + read2) z added, times to_dn, rounded half to
+    even, clipped to [0, 255]; the float32 operations of the NumPy form in its order (one
+    pass instead of eight full-frame arrays)."""
+    zero = np.float32(0.0)
+    top = np.float32(255.0)
+    for y in range(sites.shape[0]):
+        for x in range(sites.shape[1]):
+            g = gain[y, x]
+            for c in range(sites.shape[2]):
+                e = max(sites[y, x, c] * to_e * g, zero)
+                v = np.rint((e + np.sqrt(e + read2) * z[y, x, c]) * to_dn)
+                out[y, x, c] = np.uint8(min(max(v, zero), top))
+
+
 def sensor_image(
     ideal: np.ndarray,
     name: str,
@@ -566,11 +591,16 @@ def sensor_image(
     f = cv2.remap(f, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     sites = _bayer_mosaic(f) if nz.bayer else f
     gain = _prnu_pattern(handles._prnu, name, cfg)
-    electrons = sites * (nz.full_well_e / 255.0) * (gain if sites.ndim == 2 else gain[..., None])
-    electrons = np.maximum(electrons, 0.0)
-    sigma = np.sqrt(electrons + nz.read_noise_e**2)
-    noisy = electrons + sigma * rng.standard_normal(electrons.shape, dtype=np.float32)
-    dn = np.clip(np.rint(noisy * (255.0 / nz.full_well_e)), 0, 255).astype(np.uint8)
+    z = rng.standard_normal(sites.shape, dtype=np.float32)
+    dn = np.empty(sites.shape, np.uint8)
+    # the kernel takes (H, W, C): Bayer photosites as one channel
+    s3, z3, dn3 = (
+        (sites[..., None], z[..., None], dn[..., None]) if sites.ndim == 2 else (sites, z, dn)
+    )
+    to_e, read2 = np.float32(nz.full_well_e / 255.0), np.float32(nz.read_noise_e**2)
+    _expose(
+        np.ascontiguousarray(s3), gain, z3, to_e, read2, np.float32(255.0 / nz.full_well_e), dn3
+    )
     if nz.bayer:
         return np.asarray(cv2.cvtColor(dn, cv2.COLOR_BayerRGGB2RGB_EA), dtype=np.uint8)
     out: np.ndarray = dn

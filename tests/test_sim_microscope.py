@@ -220,6 +220,25 @@ def test_compiled_exposure_is_bit_identical_to_the_numpy_form() -> None:
     assert np.array_equal(got, [[0, 2, 2, 254, 255, 0, 255]])
 
 
+def test_compiled_depth_conversion_is_bit_identical_to_the_renderers() -> None:
+    truth = ms.synthetic_truth(size_mm=(6.0, 6.0))
+    model, data, handles = _scene(truth)
+    r = handles.renderer(model)
+    ms._ensure_synced(model, handles, r)
+    for name in handles.cam_names:
+        r.update_scene(data, name)
+        r.enable_depth_rendering()
+        want = np.asarray(r.render(), dtype=np.float32) * 1000.0
+        r.disable_depth_rendering()
+        got = ms._perspective_depth_mm(r)
+        assert got.dtype == np.float32 and np.isfinite(got).all()
+        assert np.array_equal(got.view(np.uint32), want.view(np.uint32)), name
+        _, via_render = ms._render(r, data, name, True)
+        assert via_render is not None and np.array_equal(via_render, want)
+        assert not r._depth_rendering and not r.scene.flags[mujoco.mjtRndFlag.mjRND_SEGMENT]
+    handles.close()
+
+
 def test_update_surface_shows_grooves_and_the_membrane() -> None:
     truth = ms.synthetic_truth(size_mm=(8.0, 8.0))
     model, data, handles = _scene(truth)

@@ -615,12 +615,51 @@ def _render(
     rgb = r.render()
     if not with_depth:
         return rgb, None
-    r.enable_depth_rendering()
+    if r.scene.camera[0].orthographic:  # no microscope camera is; MuJoCo's own conversion
+        r.enable_depth_rendering()
+        try:
+            return rgb, np.asarray(r.render(), dtype=np.float32) * 1000.0
+        finally:
+            r.disable_depth_rendering()
+    return rgb, _perspective_depth_mm(r)
+
+
+def _perspective_depth_mm(r: mujoco.Renderer) -> np.ndarray:
+    """``Renderer.render``'s depth mode (mujoco 4.0) times 1000, its full-frame float64
+    arrays (~17 ms a frame) replaced by one compiled pass (_linear_depth_mm) of the same
+    operations; a test checks the two bit for bit."""
+    scn = r.scene
+    flags = scn.flags.copy()
+    raw = np.empty((r.height, r.width), np.float32)
     try:
-        depth = np.asarray(r.render(), dtype=np.float32) * 1000.0
+        scn.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = True
+        scn.flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = True
+        if r._gl_context is not None:
+            r._gl_context.make_current()
+        mujoco.mjr_render(r._rect, scn, r._mjr_context)
+        mujoco.mjr_readPixels(None, raw, r._rect, r._mjr_context)
     finally:
-        r.disable_depth_rendering()
-    return rgb, depth
+        np.copyto(scn.flags, flags)
+    m = r.model
+    zfar = np.float32(m.vis.map.zfar * m.stat.extent)
+    znear = np.float32(m.vis.map.znear * m.stat.extent)
+    c = np.float32(-0.5) * (-(zfar + znear) / (zfar - znear)) - np.float32(0.5)
+    d = np.float32(-0.5) * (-(np.float32(2) * zfar * znear) / (zfar - znear))
+    out = np.empty_like(raw)
+    _linear_depth_mm(raw, float(c), float(d), r._gl_context is not None, out)
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _linear_depth_mm(raw: np.ndarray, c: float, d: float, flip: bool, out: np.ndarray) -> None:
+    """``out`` = float32(d / (float64(raw) + c)) * float32(1000): the depth buffer to metres
+    in float64, then millimetres in float32, rows flipped where GL's origin is the bottom."""
+    k = np.float32(1000.0)
+    h = raw.shape[0]
+    for y in range(h):
+        yy = h - 1 - y if flip else y
+        for x in range(raw.shape[1]):
+            out[yy, x] = np.float32(d / (np.float64(raw[y, x]) + c)) * k
 
 
 def render_pair(

@@ -140,7 +140,9 @@ class DrillConfig:
     open_layer_mm: Annotated[float, Gt(0.0), Le(0.5)] = 0.1
     # 3 sd of the site's thickness over cochlea seeds 2000-2039 (0.06 mm), in thickness
     margin_mm: Annotated[float, Ge(0.0), Le(0.5)] = 0.2
-    refine_feed_mm_s: Annotated[float, Gt(0.0), Le(1.0)] = 0.01
+    # the fourteenth round's rule on seeds 2006-2025 (docs/method.md): the thrust ~ feed^0.5,
+    # and with it the cap's bend and the arm's deflection carried past at the break
+    refine_feed_mm_s: Annotated[float, Gt(0.0), Le(1.0)] = 0.0025
     refine_fraction: Annotated[float, Gt(0.0), Le(1.0)] = 0.1
     min_layer_mm: Annotated[float, Gt(0.0), Le(0.1)] = 0.005
     max_layer_mm: Annotated[float, Gt(0.0), Le(0.2)] = 0.01

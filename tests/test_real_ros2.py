@@ -66,8 +66,10 @@ def test_a_watched_move_stops_where_its_condition_first_holds() -> None:
                 return asked[0] == 11
 
             arm.follow(Points(R, np.array([[2.0, 0.0, 10.0]])), 5.0, stop_when=stop)
-            assert asked[0] == 11 and len(world.targets) - sent == 10
-            np.testing.assert_allclose(arm.tip().xyz[0], [0.5, 0.0, 10.0], atol=ARRIVE_MM)
+            assert asked[0] == 11
+            time.sleep(0.3)  # the peer may not have taken the last target when follow returns
+            assert len(world.targets) - sent == 10
+            np.testing.assert_allclose(world.xyz, [0.5, 0.0, 10.0], atol=1e-9)
         finally:
             arm.close()
 

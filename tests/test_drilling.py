@@ -16,9 +16,9 @@ from biomill_core.values import MillingSample, Wrench
 from biomill_hardware.material import ligament
 from biomill_hardware.material.drilling import DrillingWorkpiece
 from biomill_hardware.material.params import draw_material
+from biomill_hardware.specimens.common import flat_plate
 from biomill_plugins.controllers.drill import FeedWatch
 from biomill_plugins.perception.breakthrough import ForceBreakthrough, ForceBreakthroughConfig
-from biomill_hardware.specimens.common import flat_plate
 
 R_MM, T_MM, DT_S = 0.5, 0.3, 0.01
 

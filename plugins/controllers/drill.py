@@ -184,18 +184,23 @@ class FeedWatch:
         self.last = t0
         return self.stop
 
-    def stop(self) -> bool:
+    def _pull(self) -> bool:
+        """Take the readings since the last ones; whether there were any."""
         new = self.rig.force_torque.stream(self.last)
-        if not new:
+        if new:
+            self.last = new[-1].time_s
+            self.samples.extend(MillingSample(0, self.index, w) for w in new)
+        return bool(new)
+
+    def stop(self) -> bool:
+        if not self._pull():
             return False
-        self.last = new[-1].time_s
-        self.samples.extend(MillingSample(0, self.index, w) for w in new)
         est = self.perceiver.estimate([], self.previous + self.samples)
         return est.gamma_trans >= self.gamma_th
 
     def through(self, t1: float) -> list[MillingSample]:
         """The layer's readings up to ``t1``, those the watch has not seen read now."""
-        self.stop()
+        self._pull()
         return [s for s in self.samples if s.wrench.time_s <= t1]
 
 

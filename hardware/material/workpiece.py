@@ -33,6 +33,13 @@ BRIDGE_TOL_MM = 0.06
 """Bridges of remaining shell narrower than this are snapped when the flap is lifted
 (modelling choice, three grid cells)."""
 
+HINGE_FLOOR_MM = 0.005
+"""A hinge cracks along its floor: the cells of its sector within this of its thinnest (a
+ball burr's floor within 5 um of its bottom is ~0.14 mm wide, seven cells; modelling
+choice)."""
+HINGE_WIDTH_MM = 0.5
+"""A ray's floor lies within the burr's radius of its thinnest cell."""
+
 FLAP_MARGIN_MM = 0.3
 """The flap's interior and the outer shell are judged this far from the nominal contour: past
 the groove's half-width at breakthrough (~0.07-0.15 mm for a 0.5 mm burr) plus the burr's
@@ -210,12 +217,13 @@ class Workpiece:
         j = np.argmin(np.where(groove, left, np.inf), axis=1)
         k = np.arange(len(j))
         lig = np.where(groove[k, j], left[k, j], np.inf)
+        lig_at = s[j]
         full = np.clip(outer - inner - m.through_tol_mm, 1e-6, None)[k, j]
         # where the ray meets the groove: its first through cell, else the groove's edge
         at = np.where(
             through.any(axis=1), s[np.argmax(through, axis=1)], s[np.argmax(groove, axis=1)]
         )
-        return _Rays(groove, through, lig, full, at, gap)
+        return _Rays(groove, through, lig, full, at, gap, lig_at)
 
     def support_loss(self, xy: FloatArray) -> float:
         """Lambda in [0, 1]: of the directions (72 rays out to the support radius) in which a
@@ -317,26 +325,64 @@ class Workpiece:
         if near is None:
             centre = np.array([self._x[key[1]], self._y[key[0]]])
             rays = self._rays(centre)
-            found = self._ligaments(centre)
-            if found is None or not found[1].any():
-                cells: tuple[IntArray, IntArray] = (np.zeros(0, np.int64), np.zeros(0, np.int64))
-                unit = np.zeros(0)
-            else:
-                (sy, sx), mask, dist, left, full = found
-                jy, jx = np.nonzero(mask)
-                cells = (jy + sy.start, jx + sx.start)
-                unit = ligament.stress_mpa(1.0, dist[mask], left[mask], full[mask])
+            cells, unit = self._stressed(centre, rays)
             near = _Near(_support_loss(rays), _span_cells(rays.gap), cells, unit)
             self._near[key] = near
         return near
 
+    def _stressed(
+        self, xy: FloatArray, rays: _Rays
+    ) -> tuple[tuple[IntArray, IntArray], FloatArray]:
+        """The ligament cells a probe at ``xy`` stresses, (iy, ix), and their peak bending
+        stress per newton (MPa/N). A ligament is the floor of a ray that still holds the flap:
+        the cells of the ray's sector within ``HINGE_FLOOR_MM`` of its thinnest (the walls
+        of a groove milled through hold nothing). Its stress: ``ligament.stress_mpa`` within
+        the support radius and, where part of the groove is through, at least
+        ``ligament.hinge_stress_mpa`` wherever it lies (a flap held on a few bridges bends
+        them as hinges)."""
+        m = self.params
+        w, share = _ray_weights(rays)
+        holding = (w > 0) & ~rays.through.any(axis=1) & np.isfinite(rays.lig)
+        empty = (np.zeros(0, np.int64), np.zeros(0, np.int64)), np.zeros(0)
+        if not holding.any():
+            return empty
+        hinge = share > 0.0
+        reach = m.support_radius_mm
+        if hinge:
+            reach = max(reach, float(rays.lig_at[holding].max()) + HINGE_WIDTH_MM)
+        found = self._ligaments(xy, reach)
+        if found is None or not found[1].any():
+            return empty
+        (sy, sx), mask, dist, left, full = found
+        n_rays = len(rays.lig)
+        dx = self._x[sx][None, :] - xy[0]
+        dy = self._y[sy][:, None] - xy[1]
+        # the ray whose sector each cell lies in (72 sectors centred on the rays)
+        ray = np.round(np.arctan2(dy, dx) % (2 * np.pi) / (2 * np.pi / n_rays)).astype(np.int64)
+        ray %= n_rays
+        floor = (
+            mask
+            & holding[ray]
+            & (np.abs(dist - rays.lig_at[ray]) <= HINGE_WIDTH_MM)
+            & (left <= rays.lig[ray] + HINGE_FLOOR_MM)
+        )
+        unit = np.where(
+            floor & (dist <= m.support_radius_mm), ligament.stress_mpa(1.0, dist, left, full), 0.0
+        )
+        if hinge:
+            sigma = ligament.hinge_stress_mpa(1.0, share, rays.lig_at, rays.full)
+            unit = np.where(floor, np.maximum(unit, sigma[ray]), unit)
+        keep = floor & (unit > 0.0)
+        jy, jx = np.nonzero(keep)
+        return (jy + sy.start, jx + sx.start), unit[keep]
+
     def _ligaments(
-        self, xy: FloatArray
+        self, xy: FloatArray, reach_mm: float
     ) -> tuple[tuple[slice, slice], NDArray[np.bool_], FloatArray, FloatArray, FloatArray] | None:
-        """The intact ligament cells within the support radius of ``xy``: their box, mask,
+        """The intact ligament cells within ``reach_mm`` of ``xy``: their box, mask,
         distance from ``xy``, ligament and plate above the through tolerance (mm)."""
         m = self.params
-        box = self._bbox(xy - m.support_radius_mm, xy + m.support_radius_mm)
+        box = self._bbox(xy - reach_mm, xy + reach_mm)
         if box is None:
             return None
         sy, sx = box
@@ -346,7 +392,7 @@ class Workpiece:
         left = top - inner - m.through_tol_mm
         groove = (top < outer) & (outer - top >= GROOVE_FRACTION * (outer - inner))
         dist = np.hypot(self._x[sx][None, :] - xy[0], self._y[sy][:, None] - xy[1])
-        cells = groove & (left > 0.0) & ~self._broken[sy, sx] & (dist <= m.support_radius_mm)
+        cells = groove & (left > 0.0) & ~self._broken[sy, sx] & (dist <= reach_mm)
         full = np.clip(outer - inner - m.through_tol_mm, 1e-3, None)
         return box, cells, dist, np.where(cells, left, 1.0), full
 
@@ -635,15 +681,18 @@ class _Rays(NamedTuple):
     at: FloatArray
     gap: NDArray[np.bool_]
     """Milled through (a crack opens no gap for the membrane to stretch across)."""
+    lig_at: FloatArray
+    """Where along each ray its ligament lies (mm from the ray's origin)."""
 
 
-def _support_loss(rays: _Rays) -> float:
-    """Lambda from ``Workpiece._rays`` (see ``Workpiece.support_loss``)."""
-    groove, through, lig, full, at, _ = rays
-    has_groove = groove.any(axis=1)
+def _ray_weights(rays: _Rays) -> tuple[FloatArray, float]:
+    """Each ray's weight (the length of ligament it stands for over its distance^p; 0 with
+    no groove) and the share of that weight milled through (or broken), F."""
+    at = rays.at
+    has_groove = rays.groove.any(axis=1)
     if not has_groove.any():
-        return 0.0
-    thr = through.any(axis=1)
+        return np.zeros(len(at)), 0.0
+    thr = rays.through.any(axis=1)
     # where each ray meets its ligament, and the length of ligament the ray stands for
     ang = np.linspace(0.0, 2 * np.pi, len(at), endpoint=False)
     px, py = at * np.cos(ang), at * np.sin(ang)
@@ -652,9 +701,19 @@ def _support_loss(rays: _Rays) -> float:
         + np.hypot(np.roll(px, 1) - px, np.roll(py, 1) - py)
     )
     ell = np.minimum(ell, 5.0 * at * (ang[1] - ang[0]))  # not across a jump to another groove
-    w = np.where(has_groove, ell * at ** (-ligament.DISTANCE_POWER), 0.0)
-    through_share = float(np.sum(w * thr) / np.sum(w))
-    kept = (1.0 - ligament.support_loss(lig, full)) ** (1.0 + ligament.MOMENT_GAIN * through_share)
+    w: FloatArray = np.where(has_groove, ell * at ** (-ligament.DISTANCE_POWER), 0.0)
+    return w, float(np.sum(w * thr) / np.sum(w))
+
+
+def _support_loss(rays: _Rays) -> float:
+    """Lambda from ``Workpiece._rays`` (see ``Workpiece.support_loss``)."""
+    w, through_share = _ray_weights(rays)
+    if not w.any():
+        return 0.0
+    thr = rays.through.any(axis=1)
+    kept = (1.0 - ligament.support_loss(rays.lig, rays.full)) ** (
+        1.0 + ligament.MOMENT_GAIN * through_share
+    )
     return float(1.0 - np.sum(w * np.where(thr, 0.0, kept)) / np.sum(w))
 
 

@@ -12,10 +12,13 @@ through grooves, then fits, in this order:
    within 1.5 mm of the probe (relative to the row's nearest sector), then c, m, h from the
    rows' peaks;
 3. the combination over rays (``ligament.DISTANCE_POWER``, ``ligament.MOMENT_GAIN``) by a grid
-   on every row, partly-through ones included: the pair with the smallest worst error.
+   on every row, partly-through ones included: the pair with the smallest worst error;
+4. the bridges' stress sigma_h = c F F_t^p s^a / H^h (``ligament.BRIDGE_*``) on the peaks of
+   the flaps held on bridges and the partly-through grooves (``fem.BRIDGES``,
+   ``fem.PARTIAL_STRESS``), least squares in log.
 
 It prints the constants to copy into ligament.py and each row's error. Nothing of the
-controller, the experiments or their seeds enters the fit. About 6 min on one core.
+controller, the experiments or their seeds enters the fit. About 20 min on one core.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from biomill_core.arrays import FloatArray
 from biomill_hardware.material import ligament
 from biomill_hardware.material import ligament_fem as fem
 from biomill_hardware.material.params import KT_RATIO, Kind
@@ -102,7 +106,10 @@ def main() -> None:
         red = fem.reduced_ratio(c, pr, k)[0]
         row["reduced_ratio"] = red
         row["error"] = red / ref - 1.0
+    bridge_fit, bridge_rows = fit_bridges()
+    rows += bridge_rows
     fit = {
+        **bridge_fit,
         "HINGE_MM": t_h,
         "EXPONENT": n,
         "DISTANCE_POWER": best[1],
@@ -121,6 +128,59 @@ def main() -> None:
         print(f"{key} = {v}")
     for row in rows:
         print({k: (round(v, 4) if isinstance(v, float) else v) for k, v in row.items()})
+
+
+def fit_bridges() -> tuple[dict[str, object], list[dict[str, object]]]:
+    """Step 4 (see the module): the fitted ``ligament.BRIDGE_*`` and each row's error."""
+    from scipy.optimize import least_squares
+
+    cases: list[tuple[Kind, str, float, float, tuple[float, ...], float, fem.BridgeTerms]] = []
+    for kind, case0 in fem.PLATES.items():
+        case = replace(case0, foundation_n_mm3=fem.foundation_for(case0, KT_RATIO[0]))
+        grid: list[tuple[str, float, float, tuple[float, ...], fem.LigamentProfile]] = [
+            ("partial", t, a, (c,), fem.partly_through(t, a, c, past_mm=0.005))
+            for t, a, c in fem.PARTIAL_STRESS
+        ]
+        grid += [("bridge", t, w, cs, fem.bridges(t, w, cs)) for t, w, cs in fem.BRIDGES]
+        for name, t, w, cs, prof in grid:
+            ref = fem.solve(case, prof).peak_stress_mpa_per_n
+            cases.append((kind, name, t, w, cs, ref, fem.bridge_terms(case, prof, kind, t)))
+            print(kind, name, t, w, cs, f"{ref:.0f}", flush=True)
+
+    def residuals(theta: FloatArray) -> FloatArray:
+        (
+            ligament.BRIDGE_COEFF,
+            ligament.BRIDGE_SHARE_POWER,
+            ligament.BRIDGE_DISTANCE_POWER,
+            ligament.BRIDGE_PLATE_POWER,
+        ) = (float(np.exp(theta[0])), *map(float, theta[1:]))
+        return np.array([np.log(fem.reduced_peak_stress(b) / ref) for *_, ref, b in cases])
+
+    sol = least_squares(residuals, np.array([np.log(300.0), 2.5, -1.0, 1.0]))
+    err = np.expm1(residuals(sol.x))
+    rows: list[dict[str, object]] = [
+        {
+            "kind": k,
+            "case": name,
+            "t_um": t * 1e3,
+            "arc_deg": w,
+            "centres_deg": list(cs),
+            "fem_peak_mpa_per_n": ref,
+            "error": float(e),
+        }
+        for (k, name, t, w, cs, ref, _), e in zip(cases, err, strict=True)
+    ]
+    fit: dict[str, object] = {
+        "BRIDGE_COEFF": ligament.BRIDGE_COEFF,
+        "BRIDGE_SHARE_POWER": ligament.BRIDGE_SHARE_POWER,
+        "BRIDGE_DISTANCE_POWER": ligament.BRIDGE_DISTANCE_POWER,
+        "BRIDGE_PLATE_POWER": ligament.BRIDGE_PLATE_POWER,
+        "bridge_rms_log_error": float(np.sqrt(np.mean(np.log1p(err) ** 2))),
+        "bridge_within_30_percent": int(np.sum(np.abs(err) < 0.3)),
+        "bridge_within_50_percent": int(np.sum(np.abs(err) < 0.5)),
+        "bridge_rows": len(err),
+    }
+    return fit, rows
 
 
 if __name__ == "__main__":

@@ -104,6 +104,37 @@ def test_a_probe_below_the_breaking_load_leaves_the_ligament_whole() -> None:
     assert wp.evaluate(circle(2.5)).ligament_breaks == 0
 
 
+def _press(wp: Workpiece, xy: np.ndarray, up_to_n: float) -> float:
+    """Press the spindle-off burr down at ``xy`` until it pushes ``up_to_n``; the force."""
+    f = 0.0
+    for d_um in range(1, 200):
+        f = float(np.linalg.norm(wp.probe(np.array([*xy, 0.5 - d_um * 1e-3]), 0.5)))
+        if f >= up_to_n:
+            break
+    return f
+
+
+@pytest.mark.parametrize("bridge_deg", [0.0, 60.0])
+def test_a_flap_held_on_one_bridge_breaks_free_where_the_whole_ring_holds(
+    bridge_deg: float,
+) -> None:
+    # 40 um of ligament all round holds against a 1 N push (breaking load ~5 N); the same
+    # ligament left only as a 60 degree bridge on the far side, the rest milled through, is a
+    # hinge that the same push breaks (the plate FEM: ~0.35 N for an egg plate, ~1 N for a
+    # mouse's per newton of stress... docs/sim-world.md), and the flap comes loose.
+    from test_sim_world import mill_circle
+
+    wp = rigid(Workpiece(flat_truth(0.32)))
+    mill_circle(wp, 2.5, 0.32 - 0.02 - 0.04)
+    if bridge_deg:
+        mill_circle(wp, 2.5, 0.32 + 0.01, gap_deg=bridge_deg)  # through but for the bridge
+        assert not wp.detachable(circle(2.5))[0]
+    xy = np.array([-1.7, 0.0])  # 0.8 mm inside the groove, the bridge 4.2 mm away
+    f = _press(wp, xy, 1.0)
+    free = wp.detachable(circle(2.5))[0]
+    assert free == bool(bridge_deg), (f, wp.evaluate(circle(2.5)).ligament_breaks)
+
+
 def test_sim_ligament_prints_the_issues_schema(monkeypatch: pytest.MonkeyPatch) -> None:
     # The FEM replaced by a stand-in plate whose stiffness falls with t (the schema and the
     # reduced side are under test here; the FEM itself in the slow test above).
@@ -123,3 +154,10 @@ def test_sim_ligament_prints_the_issues_schema(monkeypatch: pytest.MonkeyPatch) 
     assert rows[-1]["breaking_load_n"] is None  # through: nothing left to break
     loads = [r["breaking_load_n"] for r in rows[1:-1]]
     assert all(a > b for a, b in itertools.pairwise(loads))
+    held = out["bridges"]
+    assert isinstance(held, list) and len(held) == len(fem.BRIDGE_TABLE)
+    for row in held:
+        assert set(row) == {
+            "t_um", "width_deg", "centres_deg", "breaking_load_n", "fem_breaking_load_n"
+        }
+        assert row["breaking_load_n"] is not None and 0.0 < row["breaking_load_n"] < 5.0

@@ -34,11 +34,11 @@ stress in a ligament t a distance s from the probe in a plate H thick (fitted: a
 fall-off along the contour, then the peaks)."""
 
 
-HINGE_COEFF = 967.0
-HINGE_SHARE_POWER = 2.55
-HINGE_DISTANCE_POWER = -0.80
-HINGE_PLATE_POWER = 0.67
-"""sigma_h = HINGE_COEFF F F_t^p s^a / H^h, MPa: the bending stress in what still holds a flap
+BRIDGE_COEFF = 285.0
+BRIDGE_SHARE_POWER = 2.64
+BRIDGE_DISTANCE_POWER = -0.95
+BRIDGE_PLATE_POWER = 1.67
+"""sigma_h = BRIDGE_COEFF F F_t^p s^a / H^h, MPa: the bending stress in what still holds a flap
 whose groove is through along a share F_t of it (weighted as the support is), s the
 ligament's distance from the probe. A flap held on a few bridges turns on them as on hinges,
 and the membrane under it takes the rest, so the bridges' stress barely depends on their
@@ -92,22 +92,22 @@ def breaking_load_n(
     return out
 
 
-def hinge_stress_mpa(
+def bridge_stress_mpa(
     force_n: float,
     through_share: float,
     distance_mm: FloatArray | float,
     plate_mm: FloatArray | float,
 ) -> FloatArray:
     """Peak bending stress (MPa) in the ligaments that still hold a flap whose groove is
-    through along ``through_share`` of it (``HINGE_COEFF``), at ``distance_mm`` from a probe
+    through along ``through_share`` of it (``BRIDGE_COEFF``), at ``distance_mm`` from a probe
     pressing with ``force_n``."""
     s = np.clip(np.asarray(distance_mm, dtype=np.float64), 0.05, None)
     h = np.clip(np.asarray(plate_mm, dtype=np.float64), 1e-3, None)
     out: FloatArray = (
-        HINGE_COEFF
+        BRIDGE_COEFF
         * force_n
-        * float(np.clip(through_share, 0.0, 1.0)) ** HINGE_SHARE_POWER
-        * s**HINGE_DISTANCE_POWER
-        / h**HINGE_PLATE_POWER
+        * float(np.clip(through_share, 0.0, 1.0)) ** BRIDGE_SHARE_POWER
+        * s**BRIDGE_DISTANCE_POWER
+        / h**BRIDGE_PLATE_POWER
     )
     return out

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -34,6 +35,9 @@ from scipy.spatial import Delaunay
 
 from biomill_core.arrays import FloatArray
 from biomill_hardware.material.params import Kind
+
+if TYPE_CHECKING:
+    from biomill_hardware.material.workpiece import Workpiece
 
 CLAMP_BEYOND_MM = 2.0
 """The clamped outer edge lies this far outside the contour (the bending zone, above)."""
@@ -181,14 +185,31 @@ def uniform(t_mm: float) -> LigamentProfile:
     return lambda a: np.full_like(a, t_mm, dtype=np.float64)
 
 
-def partly_through(t_mm: float, through_deg: float, centre_deg: float) -> LigamentProfile:
+def partly_through(
+    t_mm: float, through_deg: float, centre_deg: float, past_mm: float = 0.0
+) -> LigamentProfile:
     """Ligament ``t_mm`` except over an arc of ``through_deg`` about ``centre_deg`` (0: the
-    side of the contour nearest the probe), milled through there."""
+    side of the contour nearest the probe), milled through there (``past_mm`` past)."""
     half, c = np.deg2rad(through_deg) / 2, np.deg2rad(centre_deg)
 
     def prof(a: FloatArray) -> FloatArray:
         off = np.abs(np.angle(np.exp(1j * (a - c))))
-        return np.where(off <= half, 0.0, t_mm)
+        return np.where(off <= half, -past_mm, t_mm)
+
+    return prof
+
+
+def bridges(t_mm: float, width_deg: float, centres_deg: tuple[float, ...]) -> LigamentProfile:
+    """Ligament ``t_mm`` over arcs of ``width_deg`` about each of ``centres_deg`` (0: nearest
+    the probe), milled through (5 um past) everywhere else: a flap held on bridges."""
+    half = np.deg2rad(width_deg) / 2
+    cs = [np.deg2rad(c) for c in centres_deg]
+
+    def prof(a: FloatArray) -> FloatArray:
+        out = np.full_like(a, -0.005, dtype=np.float64)
+        for c in cs:
+            out = np.where(np.abs(np.angle(np.exp(1j * (a - c)))) <= half, t_mm, out)
+        return out
 
     return prof
 
@@ -206,6 +227,38 @@ PARTIAL = (
     (float("inf"), 90.0, 0.0),
 )
 """Grooves through along part of the contour: (ligament elsewhere, arc, arc's centre deg)."""
+PARTIAL_STRESS = (
+    *PARTIAL[:-1],
+    (0.02, 180.0, 0.0),
+    (0.02, 180.0, 180.0),
+    (0.01, 270.0, 0.0),
+    (0.01, 270.0, 180.0),
+    (0.02, 270.0, 90.0),
+)
+"""The partly-through grooves (milled 5 um past along the arc) the hinge stress is fitted on."""
+BRIDGES: tuple[tuple[float, float, tuple[float, ...]], ...] = (
+    *(
+        (t, w, (c,))
+        for t in (0.04, 0.02, 0.01, 0.005)
+        for w in (90.0, 30.0, 10.0)
+        for c in (0.0, 90.0, 180.0)
+    ),
+    *(
+        (t, 20.0, cs)
+        for t in (0.02, 0.01)
+        for cs in ((90.0, 270.0), (0.0, 180.0), (0.0, 120.0, 240.0))
+    ),
+)
+"""Flaps held on bridges (ligament, each bridge's arc deg, the bridges' centres deg)."""
+BRIDGE_TABLE = (
+    (0.02, 30.0, (0.0,)),
+    (0.02, 30.0, (180.0,)),
+    (0.01, 10.0, (90.0,)),
+    (0.01, 90.0, (180.0,)),
+    (0.005, 30.0, (0.0,)),
+    (0.02, 20.0, (0.0, 180.0)),
+)
+"""The bridges ``biomill sim ligament`` prints."""
 
 PLATES: dict[str, PlateCase] = {
     # the kinds' nominal sites: mouse parietal 0.28 mm (data README), 1.5 mm window; egg
@@ -239,10 +292,19 @@ def reduced_ratio(case: PlateCase, profile: LigamentProfile, kind: Kind) -> tupl
     """The world's reduced model on the same plate: (k_t / k_b at the probe, the probe force
     N that breaks its weakest ligament at the kind's mean strength), milled into a flat
     ``Workpiece`` of the world's grid."""
+    from biomill_hardware.material.params import KT_RATIO
+
+    wp = _carved(case, profile, kind)
+    xy = np.array([case.contour_r_mm - case.inset_mm, 0.0])
+    lam = wp.support_loss(xy)
+    return 1.0 - lam * (1.0 - KT_RATIO[0]), wp.breaking_load_n(xy)
+
+
+def _carved(case: PlateCase, profile: LigamentProfile, kind: Kind) -> Workpiece:
+    """A flat ``Workpiece`` of the world's grid with ``profile`` milled into it."""
     from dataclasses import replace
 
     from biomill_hardware.material.params import (
-        KT_RATIO,
         THROUGH_TOL_MM,
         MaterialParams,
         draw_material,
@@ -257,21 +319,69 @@ def reduced_ratio(case: PlateCase, profile: LigamentProfile, kind: Kind) -> tupl
         case.thickness_mm,
         draw_material(kind, np.random.default_rng(0), case.thickness_mm, SHELL_RADIUS_MM[kind]),
     )
-    g = truth.grid
-    x, y = g.axes()
+    x, y = truth.grid.axes()
     xx, yy = np.meshgrid(x, y)
-    inner = truth.inner_z_mm
     tol = THROUGH_TOL_MM[kind]
-    # the FEM's ligament is what carries load: the world's floor lies the tolerance lower
     h = thickness(case, lambda a: profile(a) + tol, xx, yy)
     assert isinstance(truth.material, MaterialParams)
     wp = Workpiece(
         truth, replace(truth.material, strength_mpa=mean_strength(kind, case.youngs_gpa))
     )
-    wp.carve(np.ones(g.shape, dtype=bool), inner + h)
+    wp.carve(np.ones(truth.grid.shape, dtype=bool), truth.inner_z_mm + h)
+    return wp
+
+
+@dataclass(frozen=True)
+class BridgeTerms:
+    """The world's stress terms at the probe of one plate: the peak local ligament stress per
+    newton (``ligament.stress_mpa``) over the holding floor cells of at least half the
+    ligament (a bridge's tapered ends, near-through cells that break at any load, left
+    out), the through share F_t, and each holding ray's ligament distance and plate."""
+
+    local_peak: float
+    through_share: float
+    distance_mm: FloatArray
+    plate_mm: FloatArray
+
+
+def bridge_terms(case: PlateCase, profile: LigamentProfile, kind: Kind, t_mm: float) -> BridgeTerms:
+    """``BridgeTerms`` of ``profile`` milled into the world's grid (``scripts/fit_ligament.py``
+    fits ``ligament.BRIDGE_*`` from them)."""
+    from biomill_hardware.material import ligament
+    from biomill_hardware.material.params import THROUGH_TOL_MM
+    from biomill_hardware.material.workpiece import _ray_weights
+
+    wp = _carved(case, profile, kind)
     xy = np.array([case.contour_r_mm - case.inset_mm, 0.0])
-    lam = wp.support_loss(xy)
-    return 1.0 - lam * (1.0 - KT_RATIO[0]), wp.breaking_load_n(xy)
+    iy, ix = wp._cell(xy)
+    centre = np.array([wp._x[ix], wp._y[iy]])
+    rays = wp._rays(centre)
+    w, share = _ray_weights(rays)
+    holding = (w > 0) & ~rays.through.any(axis=1) & np.isfinite(rays.lig)
+    saved = ligament.BRIDGE_COEFF
+    try:
+        ligament.BRIDGE_COEFF = 0.0  # the local term alone
+        cells, unit = wp._stressed(centre, rays)
+    finally:
+        ligament.BRIDGE_COEFF = saved
+    left = wp.top_z_mm[cells] - wp.truth.inner_z_mm[cells] - THROUGH_TOL_MM[kind]
+    unit = unit[left >= 0.5 * t_mm]
+    return BridgeTerms(
+        float(unit.max()) if unit.size else 0.0,
+        share,
+        rays.lig_at[holding],
+        rays.full[holding],
+    )
+
+
+def reduced_peak_stress(terms: BridgeTerms) -> float:
+    """The world's peak ligament stress per newton (MPa/N) from ``BridgeTerms``."""
+    from biomill_hardware.material import ligament
+
+    if terms.through_share <= 0.0 or terms.distance_mm.size == 0:
+        return terms.local_peak
+    hinge = ligament.bridge_stress_mpa(1.0, terms.through_share, terms.distance_mm, terms.plate_mm)
+    return max(terms.local_peak, float(hinge.max()))
 
 
 def ligament_table(kind: Kind) -> dict[str, object]:
@@ -310,6 +420,23 @@ def ligament_table(kind: Kind) -> dict[str, object]:
                 "fem_stiffness_n_mm": solve(case, uniform(t)).stiffness_n_mm / k0 * k_b,
             }
         )
+    from biomill_hardware.material.params import mean_strength
+
+    strength = mean_strength(kind, case.youngs_gpa)
+    bridge_rows = []
+    for t, width, centres in BRIDGE_TABLE:
+        prof = bridges(t, width, centres)
+        ref = solve(case, prof).peak_stress_mpa_per_n
+        red = reduced_peak_stress(bridge_terms(case, prof, kind, t))
+        bridge_rows.append(
+            {
+                "t_um": round(t * 1e3, 3),
+                "width_deg": width,
+                "centres_deg": list(centres),
+                "breaking_load_n": strength / red if red > 0 else None,
+                "fem_breaking_load_n": strength / ref if ref > 0 else None,
+            }
+        )
     return {
         "kind": kind,
         "intact_stiffness_n_mm": k_b,
@@ -320,4 +447,5 @@ def ligament_table(kind: Kind) -> dict[str, object]:
             "foundation_n_mm3": case.foundation_n_mm3,
         },
         "rows": rows,
+        "bridges": bridge_rows,
     }

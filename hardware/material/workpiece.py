@@ -33,11 +33,11 @@ BRIDGE_TOL_MM = 0.06
 """Bridges of remaining shell narrower than this are snapped when the flap is lifted
 (modelling choice, three grid cells)."""
 
-HINGE_FLOOR_MM = 0.005
+FLOOR_MM = 0.005
 """A hinge cracks along its floor: the cells of its sector within this of its thinnest (a
 ball burr's floor within 5 um of its bottom is ~0.14 mm wide, seven cells; modelling
 choice)."""
-HINGE_WIDTH_MM = 0.5
+FLOOR_REACH_MM = 0.5
 """A ray's floor lies within the burr's radius of its thinnest cell."""
 
 FLAP_MARGIN_MM = 0.3
@@ -335,10 +335,10 @@ class Workpiece:
     ) -> tuple[tuple[IntArray, IntArray], FloatArray]:
         """The ligament cells a probe at ``xy`` stresses, (iy, ix), and their peak bending
         stress per newton (MPa/N). A ligament is the floor of a ray that still holds the flap:
-        the cells of the ray's sector within ``HINGE_FLOOR_MM`` of its thinnest (the walls
+        the cells of the ray's sector within ``FLOOR_MM`` of its thinnest (the walls
         of a groove milled through hold nothing). Its stress: ``ligament.stress_mpa`` within
         the support radius and, where part of the groove is through, at least
-        ``ligament.hinge_stress_mpa`` wherever it lies (a flap held on a few bridges bends
+        ``ligament.bridge_stress_mpa`` wherever it lies (a flap held on a few bridges bends
         them as hinges)."""
         m = self.params
         w, share = _ray_weights(rays)
@@ -349,7 +349,7 @@ class Workpiece:
         hinge = share > 0.0
         reach = m.support_radius_mm
         if hinge:
-            reach = max(reach, float(rays.lig_at[holding].max()) + HINGE_WIDTH_MM)
+            reach = max(reach, float(rays.lig_at[holding].max()) + FLOOR_REACH_MM)
         found = self._ligaments(xy, reach)
         if found is None or not found[1].any():
             return empty
@@ -360,17 +360,27 @@ class Workpiece:
         # the ray whose sector each cell lies in (72 sectors centred on the rays)
         ray = np.round(np.arctan2(dy, dx) % (2 * np.pi) / (2 * np.pi / n_rays)).astype(np.int64)
         ray %= n_rays
+        # A ray through the groove's end may still have ligament in its sector beside it: a
+        # through ray next to a holding one takes that one's ligament (the bridge's ends).
+        ref = np.where(holding, np.arange(n_rays), -1)
+        for step in (-1, 1):
+            ref = np.where(
+                (ref < 0) & np.roll(holding, step), np.roll(np.arange(n_rays), step), ref
+            )
+        ray = ref[ray]
+        held = ray >= 0
+        ray = np.where(held, ray, 0)
         floor = (
             mask
-            & holding[ray]
-            & (np.abs(dist - rays.lig_at[ray]) <= HINGE_WIDTH_MM)
-            & (left <= rays.lig[ray] + HINGE_FLOOR_MM)
+            & held
+            & (np.abs(dist - rays.lig_at[ray]) <= FLOOR_REACH_MM)
+            & (left <= rays.lig[ray] + FLOOR_MM)
         )
         unit = np.where(
             floor & (dist <= m.support_radius_mm), ligament.stress_mpa(1.0, dist, left, full), 0.0
         )
         if hinge:
-            sigma = ligament.hinge_stress_mpa(1.0, share, rays.lig_at, rays.full)
+            sigma = ligament.bridge_stress_mpa(1.0, share, rays.lig_at, rays.full)
             unit = np.where(floor, np.maximum(unit, sigma[ray]), unit)
         keep = floor & (unit > 0.0)
         jy, jx = np.nonzero(keep)

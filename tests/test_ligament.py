@@ -158,6 +158,10 @@ def test_sim_ligament_prints_the_issues_schema(monkeypatch: pytest.MonkeyPatch) 
     assert isinstance(held, list) and len(held) == len(fem.BRIDGE_TABLE)
     for row in held:
         assert set(row) == {
-            "t_um", "width_deg", "centres_deg", "breaking_load_n", "fem_breaking_load_n"
+            "t_um",
+            "width_deg",
+            "centres_deg",
+            "breaking_load_n",
+            "fem_breaking_load_n",
         }
         assert row["breaking_load_n"] is not None and 0.0 < row["breaking_load_n"] < 5.0

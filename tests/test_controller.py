@@ -750,6 +750,34 @@ def test_the_final_probe_presses_every_location_once_with_the_spindle_off() -> N
     assert probed == sorted(f"perception/probe_{i}" for i in probe_indices(N, 4))
 
 
+@pytest.mark.parametrize(("final_depth", "pressed"), [(0.0, 0.008), (0.02, 0.02)])
+def test_the_final_probe_presses_as_deep_as_configured(
+    monkeypatch: pytest.MonkeyPatch, final_depth: float, pressed: float
+) -> None:
+    import biomill_plugins.controllers.state_adaptive as sa
+
+    from doubles import ListRecorder
+
+    depths: list[float] = []
+    real = sa.probe
+
+    def probe(*args: Any) -> Any:
+        depths.append(args[3])
+        return real(*args)
+
+    monkeypatch.setattr(sa, "probe", probe)
+    plan = _plan()
+    rig = ShellRig(plan.surface_path.points.xyz, np.full(N, 0.34))
+    cfg = StateAdaptiveConfig(
+        n_probes=4, probe_depth_mm=0.008, final_probe_depth_mm=final_depth, probe_step_mm=0.002
+    )
+    ctl = StateAdaptive(cfg)
+    ctx = ctl.start(plan)
+    ctx.gamma_by_index = {i: 0.9 for i in probe_indices(N, 4)}
+    ctl._final_probe(ctx, rig, ListRecorder(NoConfig()))
+    assert depths == [pressed] * 4
+
+
 def test_a_survey_contact_without_a_surface_is_interpolated_and_many_are_a_fault(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:

@@ -205,6 +205,11 @@ class StateAdaptiveConfig:
     through_step_mm: Annotated[float, Gt(0.0), Le(0.05)] = 0.01
     # Our extension: after the clearing, probe every location once more (_final_probe).
     final_probe: bool = False
+    # How far past contact the final probe presses (0: d_m, probe_depth_mm). A surgeon
+    # presses the flap until it moves; on a flap that has lost its support d_m pushes only
+    # ~0.3 N, about what its last bridges take (docs/sim-world.md), and the dura tears only
+    # past ~55 um over a 0.1 mm gap (MEMBRANE_FAILURE_STRAIN).
+    final_probe_depth_mm: Annotated[float, Ge(0.0), Le(0.05)] = 0.0
     # The paper's cross-suture procedure (Sec. VI-E): the plan region of this name (the task
     # names it, "suture" for the cross-suture circle) keeps its depth while the rest is
     # refined, until every other point is penetrated; then it alone is refined, in steps of
@@ -687,8 +692,10 @@ class StateAdaptive(MillingController):
         quad: WindowQuadric,
         centroid: FloatArray,
         before: ProbeResponse | None,
+        depth_mm: float | None = None,
     ) -> ProbeResponse:
-        """One probe at location ``i`` (d_m from contact, spindle off)."""
+        """One probe at location ``i`` (``depth_mm`` from contact, d_m unless given; spindle
+        off)."""
         c, plan = self.config, ctx.plan
         path = plan.surface_path
         # The probe point sits on the remaining structure: the milled depth there is 0.
@@ -708,7 +715,8 @@ class StateAdaptive(MillingController):
         else:
             nominal, offset = Points(R, at), c.approach_offset_mm
         contact = approach(rig, nominal, normal, offset, plan.burr_radius_mm, c.contact)
-        resp = probe(rig, contact, normal, c.probe_depth_mm, i, c.probing)
+        d_m = c.probe_depth_mm if depth_mm is None else depth_mm
+        resp = probe(rig, contact, normal, d_m, i, c.probing)
         rec.curve(f"perception/probe_{i}", resp.displacement_mm.tolist(), resp.force_n.tolist())
         return resp
 
@@ -722,8 +730,9 @@ class StateAdaptive(MillingController):
         centroid = path.points.xyz.mean(axis=0)
         previous = {p.path_index: p for p in ctx.probes}
         rig.spindle.set_running(False)
+        depth = self.config.final_probe_depth_mm or self.config.probe_depth_mm
         for i in probe_indices(len(path), self.config.n_probes):
-            self._probe_at(ctx, rig, rec, i, quad, centroid, previous.get(i))
+            self._probe_at(ctx, rig, rec, i, quad, centroid, previous.get(i), depth)
 
     def _penetrated(self, ctx: ControlContext) -> NDArray[np.bool_]:
         """Path points judged through: in a penetrated segment, or by their own thrust."""

@@ -64,6 +64,27 @@ def test_the_reduced_model_follows_the_fem(kind: Kind) -> None:
     assert max(map(abs, part_err)) < 0.35
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["mouse", "egg"])
+def test_the_bridges_stress_follows_the_fem(kind: Kind) -> None:
+    # The peak stress in a flap's bridges (fem.BRIDGE_TABLE) within a factor of two of the
+    # FEM's, rms log error under 0.35 (measured at the 10 um mesh: worst -45 %, rms 0.31
+    # over all 102 fitted rows, docs/sim-world.md); far above a ligament left all round.
+    case0 = fem.PLATES[kind]
+    fine = 0.015
+    case = replace(case0, foundation_n_mm3=fem.foundation_for(case0, KT_RATIO[0], fine_mm=fine))
+    logs = []
+    for t, width, centres in fem.BRIDGE_TABLE:
+        prof = fem.bridges(t, width, centres)
+        ref = fem.solve(case, prof, fine_mm=fine).peak_stress_mpa_per_n
+        red = fem.reduced_peak_stress(fem.bridge_terms(case, prof, kind, t))
+        ring = fem.reduced_peak_stress(fem.bridge_terms(case, fem.uniform(t), kind, t))
+        assert red > 1.5 * ring
+        logs.append(np.log(red / ref))
+    assert max(map(abs, logs)) < np.log(2.0)
+    assert float(np.sqrt(np.mean(np.square(logs)))) < 0.35
+
+
 def test_a_thin_ligament_breaks_under_the_probe_and_the_flap_comes_loose() -> None:
     # A 2.5 mm circle milled to 15 um above the through tolerance (egg: 20 um) all round:
     # the flap is held, stiffly enough to be felt, by a ligament that a probe's newton or

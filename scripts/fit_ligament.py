@@ -13,7 +13,7 @@ through grooves, then fits, in this order:
    rows' peaks;
 3. the combination over rays (``ligament.DISTANCE_POWER``, ``ligament.MOMENT_GAIN``) by a grid
    on every row, partly-through ones included: the pair with the smallest worst error;
-4. the bridges' stress sigma_h = c F F_t^p s^a / H^h (``ligament.BRIDGE_*``) on the peaks of
+4. the bridges' stress sigma_b = c F F_t^p s^a t^m / H^h (``ligament.BRIDGE_*``) on the peaks of
    the flaps held on bridges and the partly-through grooves (``fem.BRIDGES``,
    ``fem.PARTIAL_STRESS``), least squares in log.
 
@@ -44,7 +44,12 @@ all round)."""
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--bridges-only", action="store_true", help="step 4 alone (~12 min)")
     args = ap.parse_args()
+    if args.bridges_only:
+        bridge_fit, bridge_rows = fit_bridges()
+        print(json.dumps({"fit": bridge_fit, "rows": bridge_rows}, indent=1))
+        return
     rho = KT_RATIO[0]
     rows: list[dict[str, object]] = []
     log_t, log_odds, fall_s, fall_sig, peaks = [], [], [], [], []
@@ -152,11 +157,12 @@ def fit_bridges() -> tuple[dict[str, object], list[dict[str, object]]]:
             ligament.BRIDGE_COEFF,
             ligament.BRIDGE_SHARE_POWER,
             ligament.BRIDGE_DISTANCE_POWER,
+            ligament.BRIDGE_T_POWER,
             ligament.BRIDGE_PLATE_POWER,
         ) = (float(np.exp(theta[0])), *map(float, theta[1:]))
         return np.array([np.log(fem.reduced_peak_stress(b) / ref) for *_, ref, b in cases])
 
-    sol = least_squares(residuals, np.array([np.log(300.0), 2.5, -1.0, 1.0]))
+    sol = least_squares(residuals, np.array([np.log(100.0), 2.0, -1.5, -0.4, 1.0]))
     err = np.expm1(residuals(sol.x))
     rows: list[dict[str, object]] = [
         {
@@ -174,6 +180,7 @@ def fit_bridges() -> tuple[dict[str, object], list[dict[str, object]]]:
         "BRIDGE_COEFF": ligament.BRIDGE_COEFF,
         "BRIDGE_SHARE_POWER": ligament.BRIDGE_SHARE_POWER,
         "BRIDGE_DISTANCE_POWER": ligament.BRIDGE_DISTANCE_POWER,
+        "BRIDGE_T_POWER": ligament.BRIDGE_T_POWER,
         "BRIDGE_PLATE_POWER": ligament.BRIDGE_PLATE_POWER,
         "bridge_rms_log_error": float(np.sqrt(np.mean(np.log1p(err) ** 2))),
         "bridge_within_30_percent": int(np.sum(np.abs(err) < 0.3)),

@@ -34,15 +34,16 @@ stress in a ligament t a distance s from the probe in a plate H thick (fitted: a
 fall-off along the contour, then the peaks)."""
 
 
-BRIDGE_COEFF = 285.0
-BRIDGE_SHARE_POWER = 2.64
-BRIDGE_DISTANCE_POWER = -0.95
-BRIDGE_PLATE_POWER = 1.67
-"""sigma_h = BRIDGE_COEFF F F_t^p s^a / H^h, MPa: the bending stress in what still holds a flap
-whose groove is through along a share F_t of it (weighted as the support is), s the
-ligament's distance from the probe. A flap held on a few bridges turns on them as on hinges,
-and the membrane under it takes the rest, so the bridges' stress barely depends on their
-thickness (fitted to the FEM's bridges and partly-through grooves, docs/sim-world.md)."""
+BRIDGE_COEFF = 533.0
+BRIDGE_SHARE_POWER = 1.96
+BRIDGE_DISTANCE_POWER = -1.26
+BRIDGE_T_POWER = -0.461
+BRIDGE_PLATE_POWER = -0.737
+"""sigma_b = BRIDGE_COEFF F F_t^p s^a t^m / H^h, MPa (F N; s, t, H mm): the bending stress
+in what still holds a flap whose groove is through along a share F_t of it (weighted as the
+support is), s the ligament's distance from the probe: a flap held on a few bridges turns on
+them, and they take the load that the rest of the ring shared (fitted to the FEM's bridges
+and partly-through grooves, docs/sim-world.md)."""
 
 
 def _loss(t: FloatArray) -> FloatArray:
@@ -96,18 +97,21 @@ def bridge_stress_mpa(
     force_n: float,
     through_share: float,
     distance_mm: FloatArray | float,
+    t_mm: FloatArray | float,
     plate_mm: FloatArray | float,
 ) -> FloatArray:
-    """Peak bending stress (MPa) in the ligaments that still hold a flap whose groove is
+    """Peak bending stress (MPa) in ligaments ``t_mm`` that still hold a flap whose groove is
     through along ``through_share`` of it (``BRIDGE_COEFF``), at ``distance_mm`` from a probe
     pressing with ``force_n``."""
     s = np.clip(np.asarray(distance_mm, dtype=np.float64), 0.05, None)
+    t = np.clip(np.asarray(t_mm, dtype=np.float64), 1e-4, None)
     h = np.clip(np.asarray(plate_mm, dtype=np.float64), 1e-3, None)
     out: FloatArray = (
         BRIDGE_COEFF
         * force_n
         * float(np.clip(through_share, 0.0, 1.0)) ** BRIDGE_SHARE_POWER
         * s**BRIDGE_DISTANCE_POWER
+        * t**BRIDGE_T_POWER
         / h**BRIDGE_PLATE_POWER
     )
     return out

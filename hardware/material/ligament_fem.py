@@ -66,8 +66,8 @@ class FemResult:
     stiffness_n_mm: float
     """Probe load / deflection under it."""
     peak_stress_mpa_per_n: float
-    """Largest bending stress 6 |M| / h^2 in the groove (h < H, not through) per newton at
-    the probe; 0 where no ligament is left."""
+    """Largest bending stress 6 |M| / h^2 in the ligament (h < H, where the profile leaves
+    one) per newton at the probe; 0 where no ligament is left."""
     stress_by_distance: tuple[tuple[float, float], ...] = ()
     """(distance from the probe mm, largest ligament stress MPa per N) in 10 degree sectors of
     the contour."""
@@ -160,7 +160,10 @@ def solve(case: PlateCase, profile: LigamentProfile, *, fine_mm: float = 0.01) -
     mxy = dmod * (1.0 - nu) * kxy
     mc, mr = 0.5 * (mxx + myy), np.sqrt(0.25 * (mxx - myy) ** 2 + mxy**2)
     m_abs = np.maximum(np.abs(mc + mr), np.abs(mc - mr))
-    lig = (h < case.thickness_mm - 1e-9) & (h > 1e-6)
+    # the ligament: milled but not through, where the profile leaves one (a through arc's
+    # walls thin to nothing and their stress there is the mesh's, not the bone's)
+    left = profile(np.arctan2(x[1], x[0]))
+    lig = (h < case.thickness_mm - 1e-9) & (h > 1e-6) & (left > 0.0)
     stress = np.where(lig, 6.0 * m_abs / np.where(lig, h, 1.0) ** 2, 0.0)
     sector = np.floor(np.degrees(np.arctan2(x[1], x[0])) % 360.0 / 10.0).astype(int)
     probe = np.array([rw - case.inset_mm, 0.0])
@@ -266,6 +269,8 @@ PLATES: dict[str, PlateCase] = {
     "mouse": PlateCase(0.28, 12.0, 0.3, 1.5),
     "egg": PlateCase(0.35, 39.98, 0.345, 3.0),
 }
+FOUNDATION_N_MM3 = {"mouse": 1.55, "egg": 3.12}
+"""``foundation_for`` at the 10 um mesh (docs/sim-world.md), for checks that need no bisection."""
 SHELL_RADIUS_MM = {"mouse": 5.0, "egg": 21.5}
 """The sites' radii of curvature for the world's intact k_b (Reissner), nominal."""
 
@@ -336,11 +341,13 @@ class BridgeTerms:
     """The world's stress terms at the probe of one plate: the peak local ligament stress per
     newton (``ligament.stress_mpa``) over the holding floor cells of at least half the
     ligament (a bridge's tapered ends, near-through cells that break at any load, left
-    out), the through share F_t, and each holding ray's ligament distance and plate."""
+    out), the through share F_t, and each holding ray's ligament distance, ligament and
+    plate."""
 
     local_peak: float
     through_share: float
     distance_mm: FloatArray
+    t_mm: FloatArray
     plate_mm: FloatArray
 
 
@@ -370,6 +377,7 @@ def bridge_terms(case: PlateCase, profile: LigamentProfile, kind: Kind, t_mm: fl
         float(unit.max()) if unit.size else 0.0,
         share,
         rays.lig_at[holding],
+        rays.lig[holding],
         rays.full[holding],
     )
 
@@ -380,7 +388,9 @@ def reduced_peak_stress(terms: BridgeTerms) -> float:
 
     if terms.through_share <= 0.0 or terms.distance_mm.size == 0:
         return terms.local_peak
-    hinge = ligament.bridge_stress_mpa(1.0, terms.through_share, terms.distance_mm, terms.plate_mm)
+    hinge = ligament.bridge_stress_mpa(
+        1.0, terms.through_share, terms.distance_mm, terms.t_mm, terms.plate_mm
+    )
     return max(terms.local_peak, float(hinge.max()))
 
 

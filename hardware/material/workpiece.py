@@ -380,7 +380,7 @@ class Workpiece:
             floor & (dist <= m.support_radius_mm), ligament.stress_mpa(1.0, dist, left, full), 0.0
         )
         if hinge:
-            sigma = ligament.bridge_stress_mpa(1.0, share, rays.lig_at, rays.full)
+            sigma = ligament.bridge_stress_mpa(1.0, share, rays.lig_at, rays.lig, rays.full)
             unit = np.where(floor, np.maximum(unit, sigma[ray]), unit)
         keep = floor & (unit > 0.0)
         jy, jx = np.nonzero(keep)

@@ -68,7 +68,7 @@ def test_the_reduced_model_follows_the_fem(kind: Kind) -> None:
 @pytest.mark.parametrize("kind", ["mouse", "egg"])
 def test_the_bridges_stress_follows_the_fem(kind: Kind) -> None:
     # The peak stress in a flap's bridges (fem.BRIDGE_TABLE) within a factor of 2.5 of the
-    # FEM's, rms log error under 0.45 (measured: mouse worst +114 %, egg +51 %; the fit over
+    # FEM's, rms log error under 0.45 (measured: mouse worst +112 %, egg +51 %; the fit over
     # all 102 rows: rms 0.35, worst +167 %, docs/sim-world.md).
     case = replace(fem.PLATES[kind], foundation_n_mm3=fem.FOUNDATION_N_MM3[kind])
     logs = []

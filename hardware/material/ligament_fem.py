@@ -238,7 +238,7 @@ PARTIAL_STRESS = (
     (0.01, 270.0, 180.0),
     (0.02, 270.0, 90.0),
 )
-"""The partly-through grooves (milled 5 um past along the arc) the hinge stress is fitted on."""
+"""The partly-through grooves (milled 5 um past along the arc) the bridge stress is fitted on."""
 BRIDGES: tuple[tuple[float, float, tuple[float, ...]], ...] = (
     *(
         (t, w, (c,))
@@ -354,7 +354,6 @@ class BridgeTerms:
 def bridge_terms(case: PlateCase, profile: LigamentProfile, kind: Kind, t_mm: float) -> BridgeTerms:
     """``BridgeTerms`` of ``profile`` milled into the world's grid (``scripts/fit_ligament.py``
     fits ``ligament.BRIDGE_*`` from them)."""
-    from biomill_hardware.material import ligament
     from biomill_hardware.material.params import THROUGH_TOL_MM
     from biomill_hardware.material.workpiece import _ray_weights
 
@@ -365,12 +364,7 @@ def bridge_terms(case: PlateCase, profile: LigamentProfile, kind: Kind, t_mm: fl
     rays = wp._rays(centre)
     w, share = _ray_weights(rays)
     holding = (w > 0) & ~rays.through.any(axis=1) & np.isfinite(rays.lig)
-    saved = ligament.BRIDGE_COEFF
-    try:
-        ligament.BRIDGE_COEFF = 0.0  # the local term alone
-        cells, unit = wp._stressed(centre, rays)
-    finally:
-        ligament.BRIDGE_COEFF = saved
+    cells, unit = wp._stressed(centre, rays, bridges=False)
     left = wp.top_z_mm[cells] - wp.truth.inner_z_mm[cells] - THROUGH_TOL_MM[kind]
     unit = unit[left >= 0.5 * t_mm]
     return BridgeTerms(
@@ -388,10 +382,10 @@ def reduced_peak_stress(terms: BridgeTerms) -> float:
 
     if terms.through_share <= 0.0 or terms.distance_mm.size == 0:
         return terms.local_peak
-    hinge = ligament.bridge_stress_mpa(
+    bridge = ligament.bridge_stress_mpa(
         1.0, terms.through_share, terms.distance_mm, terms.t_mm, terms.plate_mm
     )
-    return max(terms.local_peak, float(hinge.max()))
+    return max(terms.local_peak, float(bridge.max()))
 
 
 def ligament_table(kind: Kind) -> dict[str, object]:

@@ -34,7 +34,7 @@ BRIDGE_TOL_MM = 0.06
 (modelling choice, three grid cells)."""
 
 FLOOR_MM = 0.005
-"""A hinge cracks along its floor: the cells of its sector within this of its thinnest (a
+"""A ligament cracks along its floor: the cells of its ray's sector within this of its thinnest (a
 ball burr's floor within 5 um of its bottom is ~0.14 mm wide, seven cells; modelling
 choice)."""
 FLOOR_REACH_MM = 0.5
@@ -331,24 +331,24 @@ class Workpiece:
         return near
 
     def _stressed(
-        self, xy: FloatArray, rays: _Rays
+        self, xy: FloatArray, rays: _Rays, bridges: bool = True
     ) -> tuple[tuple[IntArray, IntArray], FloatArray]:
         """The ligament cells a probe at ``xy`` stresses, (iy, ix), and their peak bending
         stress per newton (MPa/N). A ligament is the floor of a ray that still holds the flap:
         the cells of the ray's sector within ``FLOOR_MM`` of its thinnest (the walls
         of a groove milled through hold nothing). Its stress: ``ligament.stress_mpa`` within
         the support radius and, where part of the groove is through, at least
-        ``ligament.bridge_stress_mpa`` wherever it lies (a flap held on a few bridges bends
-        them as hinges)."""
+        ``ligament.bridge_stress_mpa`` wherever it lies (a flap held on a few bridges loads
+        them with what the whole ring shared; ``bridges`` False: the local stress alone)."""
         m = self.params
         w, share = _ray_weights(rays)
         holding = (w > 0) & ~rays.through.any(axis=1) & np.isfinite(rays.lig)
         empty = (np.zeros(0, np.int64), np.zeros(0, np.int64)), np.zeros(0)
         if not holding.any():
             return empty
-        hinge = share > 0.0
+        bridged = bridges and share > 0.0
         reach = m.support_radius_mm
-        if hinge:
+        if bridged:
             reach = max(reach, float(rays.lig_at[holding].max()) + FLOOR_REACH_MM)
         found = self._ligaments(xy, reach)
         if found is None or not found[1].any():
@@ -379,7 +379,7 @@ class Workpiece:
         unit = np.where(
             floor & (dist <= m.support_radius_mm), ligament.stress_mpa(1.0, dist, left, full), 0.0
         )
-        if hinge:
+        if bridged:
             sigma = ligament.bridge_stress_mpa(1.0, share, rays.lig_at, rays.lig, rays.full)
             unit = np.where(floor, np.maximum(unit, sigma[ray]), unit)
         keep = floor & (unit > 0.0)

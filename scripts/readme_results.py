@@ -329,7 +329,8 @@ def run(entry: Entry, root: Path, workers: int | None, resume: bool) -> None:
         raise InputError("no biomill command found: install biomill into this Python")
     out = root / entry.name
     commit = _git("rev-parse", "--short", "HEAD")
-    dirty = bool(_git("status", "--porcelain", "--untracked-files=no"))
+    # the README is this script's own output (an earlier entry of the same --run rewrote it)
+    dirty = bool(_git("status", "--porcelain", "--untracked-files=no", "--", ":!README.md"))
     argv = [biomill, *entry.argv, "--out", str(out)]
     if workers is not None:
         argv += ["--workers", str(workers)]

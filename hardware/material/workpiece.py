@@ -376,9 +376,9 @@ class Workpiece:
             & (np.abs(dist - rays.lig_at[ray]) <= FLOOR_REACH_MM)
             & (left <= rays.lig[ray] + FLOOR_MM)
         )
-        unit = np.where(
-            floor & (dist <= m.support_radius_mm), ligament.stress_mpa(1.0, dist, left, full), 0.0
-        )
+        unit = np.zeros(dist.shape)
+        near = floor & (dist <= m.support_radius_mm)
+        unit[near] = ligament.stress_mpa(1.0, dist[near], left[near], full[near])
         if bridged:
             sigma = ligament.bridge_stress_mpa(1.0, share, rays.lig_at, rays.lig, rays.full)
             unit = np.where(floor, np.maximum(unit, sigma[ray]), unit)

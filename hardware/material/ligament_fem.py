@@ -188,6 +188,12 @@ def uniform(t_mm: float) -> LigamentProfile:
     return lambda a: np.full_like(a, t_mm, dtype=np.float64)
 
 
+def _arc_offset(a: FloatArray, centre_rad: float) -> FloatArray:
+    """|a - centre| wrapped to [0, pi] (rad)."""
+    out: FloatArray = np.abs(np.angle(np.exp(1j * (a - centre_rad))))
+    return out
+
+
 def partly_through(
     t_mm: float, through_deg: float, centre_deg: float, past_mm: float = 0.0
 ) -> LigamentProfile:
@@ -196,8 +202,7 @@ def partly_through(
     half, c = np.deg2rad(through_deg) / 2, np.deg2rad(centre_deg)
 
     def prof(a: FloatArray) -> FloatArray:
-        off = np.abs(np.angle(np.exp(1j * (a - c))))
-        return np.where(off <= half, -past_mm, t_mm)
+        return np.where(_arc_offset(a, c) <= half, -past_mm, t_mm)
 
     return prof
 
@@ -211,7 +216,7 @@ def bridges(t_mm: float, width_deg: float, centres_deg: tuple[float, ...]) -> Li
     def prof(a: FloatArray) -> FloatArray:
         out = np.full_like(a, -0.005, dtype=np.float64)
         for c in cs:
-            out = np.where(np.abs(np.angle(np.exp(1j * (a - c)))) <= half, t_mm, out)
+            out = np.where(_arc_offset(a, c) <= half, t_mm, out)
         return out
 
     return prof

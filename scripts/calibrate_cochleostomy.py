@@ -21,8 +21,8 @@ the simulator's truth, which no plugin does.
 
 from __future__ import annotations
 
+import argparse
 import json
-import sys
 from typing import Any
 
 import numpy as np
@@ -86,10 +86,18 @@ def threshold(rows: list[list[tuple[float, bool]]]) -> dict[str, Any]:
 
 
 def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("perceivers", nargs="*", metavar="PERCEIVER", help=", ".join(SETS))
+    parser.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", help="override for every run"
+    )
+    args = parser.parse_args()
+    unknown = [p for p in args.perceivers if p not in SETS]
+    if unknown:
+        parser.error(f"unknown perceiver {unknown[0]!r}; valid: {', '.join(SETS)}")
     registry = Registry.load()
-    args = sys.argv[1:]
-    extra = [a.removeprefix("--set=") for a in args if a.startswith("--set=")]
-    which = [a for a in args if not a.startswith("--set=")] or list(SETS)
+    extra: list[str] = args.set
+    which: list[str] = args.perceivers or list(SETS)
     out: dict[str, Any] = {}
     for name in which:
         rows = []

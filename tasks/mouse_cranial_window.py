@@ -12,12 +12,15 @@ suture. Every contour point whose class on S is a suture (``SUTURES``: sagittal,
 lambdoid, interfrontal, or any class whose name contains "suture") is listed in
 ``regions["suture"]``, and each run of consecutive suture points in ``regions["suture_K"]``.
 
-For the cross-suture circle the paper holds the tool depth constant through the suture
-regions and mills them last (Sec. VI-E), so its D_P is held constant across each run, at the
-run's smallest prior thickness: CT thickness at a suture's gap is unreliable, and the
-smallest value keeps the open-loop depth short of the dura. Its controller holds the
-``suture`` region at that depth until the rest is through, then refines it alone
-(``held_region``).
+For the cross-suture circle the paper holds the tool depth constant "when passing through
+these regions" and mills them last (Sec. VI-E). The burr passes over a suture while its
+centre is within its radius of it (``SUTURE_REACH_MM``), so ``regions["over_suture"]`` is
+every contour point within that distance of a suture point, and D_P is held constant across
+each of its runs at the run's smallest prior thickness: CT thickness at and beside a
+suture's gap is unreliable (on development scan C57BL6_J_ the atlas read 0.29-0.39 mm over
+0.5 mm either side of one suture crossing, the scan 0.25-0.28), and the smallest value keeps
+the open-loop depth short of the dura. Its controller holds ``over_suture`` at that depth
+until the rest is through, then refines it alone (``held_region``).
 """
 
 from __future__ import annotations
@@ -35,6 +38,10 @@ from biomill_core.interfaces import Task
 from biomill_core.values import Anatomy, TaskConstraint
 from biomill_plugins.datasets.maga2017 import BREGMA, LAMBDA
 from biomill_tasks import contour
+
+# The paper's burr is 1 mm across (r_d = 0.5 mm, OpenLoopConfig.burr_radius_mm): its edge
+# mills a suture while its centre passes within r_d of the suture's band.
+SUTURE_REACH_MM = 0.5
 
 MOUSE_GAMMA_TH = 0.4944  # printed 0.4944 (local balanced accuracy 0.860, global 0.957), 2026-12-18
 
@@ -150,7 +157,7 @@ class MouseCranialWindow(Task):
     def component_defaults(self) -> Mapping[str, Mapping[str, Any]]:
         # Gamma_th on the controller's default probe: scripts/calibrate_perception.py
         # --specimen mouse (the 12 scans the cranial experiment does not use; docs/method.md).
-        held = {"held_region": "suture"} if self.config.shape == "cross_suture_circle" else {}
+        held = {"held_region": "over_suture"} if self.config.shape == "cross_suture_circle" else {}
         return {"controller": {"gamma_th": MOUSE_GAMMA_TH, **MOUSE_CONTROLLER, **held}}
 
     def outline(self) -> contour.Outline:
@@ -186,10 +193,19 @@ class MouseCranialWindow(Task):
             regions["suture"] = sorted(i for run in runs for i in run)
             regions.update({f"suture_{k}": run for k, run in enumerate(runs)})
         thickness: FloatArray = np.array(hit.thickness_mm)
-        if self.config.shape == "cross_suture_circle":
-            for run in runs:
+        if self.config.shape == "cross_suture_circle" and runs:
+            over = within(hit.points, is_suture, SUTURE_REACH_MM)
+            regions["over_suture"] = np.flatnonzero(over).tolist()
+            for run in suture_runs(over):
                 thickness[run] = thickness[run].min()
         return contour.to_constraint(hit, regions, thickness)
+
+
+def within(points: FloatArray, mask: np.ndarray, reach_mm: float) -> np.ndarray:
+    """Which of ``points`` (N, 3) lie within ``reach_mm`` of a point where ``mask`` is True."""
+    d = np.linalg.norm(points[:, None, :] - points[None, mask, :], axis=2)
+    out: np.ndarray = d.min(axis=1) <= reach_mm
+    return out
 
 
 SUTURES = ("sagittal", "coronal", "lambdoid", "interfrontal")  # the mouse_atlas scheme's names

@@ -29,6 +29,7 @@ from biomill_tasks import contour
 from biomill_tasks.cochleostomy import CochleostomyConfig
 from biomill_tasks.eggshell import EggshellConfig
 from biomill_tasks.mouse_cranial_window import (
+    SUTURE_REACH_MM,
     MouseCranialWindow,
     MouseCranialWindowConfig,
     suture_runs,
@@ -284,7 +285,7 @@ def test_the_mouse_carries_its_own_boundary_threshold(registry: Registry) -> Non
             {}, ["task.name=mouse_cranial_window", "task.shape=cross_suture_circle"]
         ),
     )
-    assert cross.components["controller"].config.held_region == "suture"
+    assert cross.components["controller"].config.held_region == "over_suture"
 
 
 # ---------------------------------------------------------------- eggshell
@@ -445,7 +446,7 @@ def test_mouse_shapes_on_a_synthetic_skull(
 ) -> None:
     cfg = MouseCranialWindowConfig(**params)
     t = registry.get(Task, "mouse_cranial_window", cfg).constraint(mouse_anatomy)
-    held = t.regions.get("suture", ()) if cfg.shape == "cross_suture_circle" else ()
+    held = t.regions.get("over_suture", ()) if cfg.shape == "cross_suture_circle" else ()
     p = check_on_s(mouse_anatomy, t, tuple(held))
     centre, normal, bl = mouse_frame(cfg)
     ab = flat(p, centre, normal, bl)  # a: posterior, b: the animal's right
@@ -472,11 +473,17 @@ def test_mouse_shapes_on_a_synthetic_skull(
     if cfg.shape == "cross_suture_circle":
         assert len(runs) >= 2  # the sagittal suture in front, coronal or lambdoid beside
         assert np.any(np.abs(p[in_region, 0]) < SUTURE_HALF_MM + 0.05)
-        for r in runs:
+        # held: the points within the burr's radius of a suture point, and no others
+        over = np.zeros(len(p), bool)
+        over[list(t.regions["over_suture"])] = True
+        gap = np.linalg.norm(p[:, None] - p[None, in_region], axis=2).min(axis=1)
+        assert np.array_equal(over, gap <= SUTURE_REACH_MM)
+        assert over.sum() > in_region.sum()  # the reach reaches past the band
+        for r in suture_runs(over):
             d = t.thickness.depths_mm[list(r)]
-            assert np.ptp(d) == 0.0  # held constant across the suture
+            assert np.ptp(d) == 0.0  # held constant where the burr passes over the suture
             assert d[0] == pytest.approx(expected[list(r)].min(), abs=1e-3)
-        plain = ~in_region
+        plain = ~over
         np.testing.assert_allclose(t.thickness.depths_mm[plain], expected[plain], atol=1e-3)
     else:
         np.testing.assert_allclose(t.thickness.depths_mm, expected, atol=1e-3)
@@ -531,7 +538,7 @@ def test_mouse_shapes_on_the_atlas_prior(registry: Registry, params: dict[str, A
     task = registry.get(Task, "mouse_cranial_window", cfg)
     assert isinstance(task, MouseCranialWindow)
     t = task.constraint(anatomy)
-    held = t.regions.get("suture", ()) if cfg.shape == "cross_suture_circle" else ()
+    held = t.regions.get("over_suture", ()) if cfg.shape == "cross_suture_circle" else ()
     p = check_on_s(anatomy, t, tuple(held))
     plane = task.centre_plane(contour.Surface(anatomy))
     ab = plane.flatten(p)
@@ -547,7 +554,9 @@ def test_mouse_shapes_on_the_atlas_prior(registry: Registry, params: dict[str, A
     if cfg.shape == "cross_suture_circle":
         runs = [t.regions[k] for k in t.regions if k.startswith("suture_")]
         assert runs, "the cross-suture circle finds no suture on the atlas"
-        for r in runs:
+        over = np.zeros(len(d), bool)
+        over[list(t.regions["over_suture"])] = True
+        for r in suture_runs(over):
             assert np.ptp(d[list(r)]) == 0.0
 
 

@@ -36,7 +36,7 @@ clamps a single path point once its milling thrust falls below that share of its
 earlier refinement thrust (a per-point breakthrough signal; docs/method.md, ninth round).
 
 The paper's cross-suture procedure (Sec. VI-E): with ``held_region`` the plan's region of
-that name (the task's suture runs) keeps its open-loop depth through refinement until every
+that name (the task's points over its sutures) keeps its open-loop depth through refinement until every
 other point is penetrated, and is then refined alone in steps of at most ``through_step_mm``
 (each phase with its own ``max_refinements``).
 
@@ -211,7 +211,7 @@ class StateAdaptiveConfig:
     # past ~55 um over a 0.1 mm gap (MEMBRANE_FAILURE_STRAIN).
     final_probe_depth_mm: Annotated[float, Ge(0.0), Le(0.05)] = 0.0
     # The paper's cross-suture procedure (Sec. VI-E): the plan region of this name (the task
-    # names it, "suture" for the cross-suture circle) keeps its depth while the rest is
+    # names it, "over_suture" for the cross-suture circle) keeps its depth while the rest is
     # refined, until every other point is penetrated; then it alone is refined, in steps of
     # at most through_step_mm (the paper's localized depth control); each phase gets
     # max_refinements. "": nothing held; a plan without the region holds nothing either.

@@ -141,6 +141,8 @@ def run(
         "fault": report.fault,
         "evaluation": report.evaluation,
         "refinement_iterations": report.refinement_iterations,
+        # sigma_g's input: the registration's inlier RMSE with the calibration's RMS residual
+        "geometric_error_mm": None if report.plan is None else report.plan.geometric_error_mm,
         "states": [s.value for s in report.states],
         "sim_seconds": report.sim_seconds,
         "wall_seconds": report.wall_seconds,

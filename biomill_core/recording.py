@@ -96,6 +96,7 @@ def calibration(rec: Recorder, cal: CalibrationResult) -> None:
 def plan(rec: Recorder, plan: MillingPlan) -> None:
     rec.path(f"{ROOT}/plan/tau_open", plan.tau_open)
     rec.path(f"{ROOT}/plan/surface_path", plan.surface_path.points)
+    rec.scalar("plan/geometric_error_mm", plan.geometric_error_mm)
 
 
 class RunLog:

@@ -11,7 +11,7 @@ import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from datetime import UTC, datetime
 from types import FrameType
 from typing import Any
@@ -41,7 +41,13 @@ from biomill_core.interfaces import (
 from biomill_core.labelling import label_surface
 from biomill_core.registry import Registry
 from biomill_core.sensing import frame_fault
-from biomill_core.values import CalibrationResult, MillingPlan, RegistrationResult, StereoPair
+from biomill_core.values import (
+    CalibrationResult,
+    MillingPlan,
+    RegistrationResult,
+    StereoPair,
+    geometric_error_mm,
+)
 
 RETURN_SPEED_MM_S = 5.0  # back from the park position to the start pose, clear of everything
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -269,6 +275,7 @@ def _run(c: Components, seed: int, max_steps: int, signals: _Signals, progress: 
 
         clock.enter("trajectory")
         plan = c.trajectory.plan(constraint, reg.transform, surface, cal.transform)
+        plan = replace(plan, geometric_error_mm=geometric_error_mm(reg, cal))
         recording.plan(rec, plan)
 
         clock.enter("control")

@@ -500,6 +500,16 @@ class CalibrationResult:
         )
 
 
+def geometric_error_mm(reg: RegistrationResult, cal: CalibrationResult) -> float:
+    """The residual geometric error behind sigma_g (paper Sec. III, V-A): the registration's
+    inlier RMSE (the prior against the reconstructed target) and the calibration's RMS
+    residual (the target against the robot), taken as independent. Neither stage re-estimates
+    later, so it stays constant through the run, as the paper's sigma_g does."""
+    r = cal.residuals_mm
+    cal_rms = float(np.sqrt(np.mean(r**2))) if r.size else 0.0
+    return float(np.hypot(reg.inlier_rmse_mm, cal_rms))
+
+
 @dataclass(frozen=True)
 class MillingPlan:
     """The open-loop plan in {R} (paper Sec. IV-E).
@@ -511,7 +521,8 @@ class MillingPlan:
     gives each sample's layer j = 0..M (0 = P_start, M = P_target) and ``layer_depths_mm``
     (M + 1, N) the depth each layer reaches at each path point; ``initial_margin_mm`` is
     Delta d_p^0. ``geometric_error_mm`` is the
-    run's estimate of the residual registration and calibration error (for sigma_g).
+    run's estimate of the residual registration and calibration error (for sigma_g); the run
+    loop sets it from both stages' results (``geometric_error_mm``).
     ``regions`` are the task's named subsets of path indices (``TaskConstraint.regions``),
     carried so that a controller can treat them apart (the cross-suture procedure).
 

@@ -1,11 +1,17 @@
 from __future__ import annotations
 
+import dataclasses
+from typing import Any
+
+import numpy as np
 import pytest
 
 from biomill_core.config import apply_overrides, resolve
 from biomill_core.context import MillingState
 from biomill_core.registry import Registry
 from biomill_core.runloop import RunReport, build, run_procedure
+from biomill_core.values import CalibrationResult, RegistrationResult
+from biomill_plugins.controllers.state_adaptive import StateAdaptiveConfig, uncertainty
 
 import doubles
 from doubles import EVENTS, DoublesPlugin, ListRecorder
@@ -181,3 +187,29 @@ def test_a_failing_retract_still_leaves_the_spindle_off_and_the_recording_whole(
     assert "run/safe_stop: retract failed: arm controller not answering" in texts
     assert texts[-1] == "run/end: fault: control: F/T stream gap"
     assert ListRecorder.log[-1] == ("close", "")
+
+
+def test_the_plan_carries_the_registration_and_calibration_error_for_sigma_g(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # Unit: one run through the doubles. sigma_g's input is the registration's inlier RMSE
+    # and the calibration's RMS residual together: hypot(0.03, 0.04) = 0.05 mm.
+    base_reg, base_cal = doubles.FakeRegistrar.register, doubles.FakeCalibrator.calibrate
+
+    def register(self: Any, anatomy: Any, target: Any) -> RegistrationResult:
+        return dataclasses.replace(base_reg(self, anatomy, target), inlier_rmse_mm=0.03)
+
+    def calibrate(
+        self: Any, rig: Any, detector: Any, stereo: Any, surface: Any
+    ) -> CalibrationResult:
+        res = base_cal(self, rig, detector, stereo, surface)
+        return dataclasses.replace(res, residuals_mm=np.array([0.04, -0.04, 0.04]))
+
+    monkeypatch.setattr(doubles.FakeRegistrar, "register", register)
+    monkeypatch.setattr(doubles.FakeCalibrator, "calibrate", calibrate)
+    report = _run()
+    assert report.plan is not None
+    assert report.plan.geometric_error_mm == pytest.approx(0.05)
+    assert ("scalar", "plan/geometric_error_mm") in ListRecorder.log
+    sigma_g = uncertainty(StateAdaptiveConfig(), report.plan, np.zeros(1), None).sigma_g
+    assert sigma_g == pytest.approx(0.05 / StateAdaptiveConfig().e_g_ref_mm)

@@ -39,7 +39,7 @@ from biomill_plugins.experiments.window import Window, WindowConfig
 GRID: dict[str, tuple[Any, ...]] = {"clearing_pass_mm": (0.01, 0.02, 0.03)}
 MOUSE_GRID: dict[str, tuple[Any, ...]] = {
     "refine_step_mm": (0.005, 0.01),
-    "u_term": (0.06, 0.1),
+    "u_term": (0.26, 0.3),  # 0.06 and 0.1 before sigma_g entered U_k (sigma_g 1 on every scan)
     "clearing_pass_mm": (0.0, 0.01),
 }
 MOUSE_SEED = 4000

@@ -97,9 +97,10 @@ class StateAdaptiveConfig:
     # on the Gamma scale of the tasks' perceiver, reference_stiffness (relative_stiffness:
     # 0.6365); scripts/calibrate_perception.py, seeds 1000-1007, 2026-12-18 (docs/method.md)
     gamma_th: Annotated[float, Ge(0.0), Le(1.0)] = 0.6623
-    u_term: Annotated[float, Gt(0.0), Le(1.0)] = (
-        0.06  # scripts/calibrate_controller.py, seeds 3000-3003 (docs/method.md)
-    )
+    # 0.06 from scripts/calibrate_controller.py on seeds 3000-3003 with sigma_g = 0, plus
+    # w_g x the largest sigma_g of those eggs (1.0: e_g 0.203-0.208 mm), by the rule written
+    # before sigma_g was read (docs/method.md, sixteenth round)
+    u_term: Annotated[float, Gt(0.0), Le(1.0)] = 0.26
     refine_step_mm: Annotated[float, Gt(0.0), Le(0.1)] = (
         0.01  # Delta d_r; scripts/calibrate_controller.py, seeds 3000-3003
     )

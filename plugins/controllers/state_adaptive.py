@@ -36,9 +36,9 @@ clamps a single path point once its milling thrust falls below that share of its
 earlier refinement thrust (a per-point breakthrough signal; docs/method.md, ninth round).
 
 The paper's cross-suture procedure (Sec. VI-E): with ``held_region`` the plan's region of
-that name (the task's points over its sutures) keeps its open-loop depth through refinement until every
-other point is penetrated, and is then refined alone in steps of at most ``through_step_mm``
-(each phase with its own ``max_refinements``).
+that name (the task's points over its sutures) keeps its open-loop depth through refinement
+until every other point is penetrated, and is then refined alone in steps of at most
+``through_step_mm`` (each phase with its own ``max_refinements``).
 
 Safety: depth never exceeds D_P + ``max_over_prior_mm`` anywhere (below the measured and the
 planned surface alike); the refinement that would

@@ -10,6 +10,8 @@ import numpy as np
 import pytest
 
 from biomill_core.context import ControlContext
+from biomill_core.frames import R
+from biomill_core.geometry import Points
 from biomill_core.interfaces import Rig
 from biomill_core.registry import Registry
 from biomill_core.values import MillingSample, Wrench
@@ -17,7 +19,7 @@ from biomill_hardware.material import ligament
 from biomill_hardware.material.drilling import DrillingWorkpiece
 from biomill_hardware.material.params import draw_material
 from biomill_hardware.specimens.common import flat_plate
-from biomill_plugins.controllers.drill import FeedWatch
+from biomill_plugins.controllers.drill import FeedWatch, drill_to
 from biomill_plugins.perception.breakthrough import ForceBreakthrough, ForceBreakthroughConfig
 
 R_MM, T_MM, DT_S = 0.5, 0.3, 0.01
@@ -124,6 +126,36 @@ def test_the_feed_watch_stops_a_layer_in_the_period_the_thrust_and_torque_collap
     # the 5-reading moving average has fallen 55 % three readings into the collapse
     assert not any(fired[:first]) and first == 22
     assert len(watch.through(1.0)) == 30 and all(s.pass_index == 2 for s in watch.samples)
+
+
+class _LaggingArm:
+    """The command moves at the feed; the measured tip trails it by ``lag`` mm along the feed,
+    as the burr does under thrust."""
+
+    def __init__(self, clock: SimpleNamespace, lag: float) -> None:
+        self.clock, self.lag = clock, lag
+        self.command, self.direction = np.zeros(3), np.array([0.0, 0.0, -1.0])
+
+    def tip(self) -> Points[R]:
+        return Points(R, (self.command - self.lag * self.direction)[None])
+
+    def follow(self, path: Points[R], speed_mm_s: float, *_: object) -> None:
+        step = path.xyz[-1] - self.command
+        self.clock.t += float(np.linalg.norm(step)) / speed_mm_s
+        self.command = path.xyz[-1].copy()
+
+
+def test_a_feed_that_runs_to_its_end_is_not_short_however_far_the_tip_lags() -> None:
+    # Unit: one unwatched 5 um feed. Timed from the lagging tip, 3 um of lag read as a stop.
+    clock = SimpleNamespace(t=0.0)
+    arm = _LaggingArm(clock, 0.003)
+    rig = SimpleNamespace(arm=arm, spindle=SimpleNamespace(set_running=lambda on: None))
+    rig.now_s = lambda: clock.t
+    end = np.array([0.0, 0.0, -0.005])
+    t0, t1, short = drill_to(cast(Rig, rig), end, 0.0025, 5.0, origin=np.zeros(3))
+    assert short == pytest.approx(0.0, abs=1e-12) and t1 - t0 == pytest.approx(2.0)
+    _, _, short_from_tip = drill_to(cast(Rig, rig), 2 * end, 0.0025, 5.0)
+    assert short_from_tip == pytest.approx(0.003)
 
 
 @pytest.mark.slow

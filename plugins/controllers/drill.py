@@ -111,15 +111,22 @@ def drill_to(
     max_force_n: float,
     start: FloatArray | None = None,
     watch: Callable[[float], Callable[[], bool]] | None = None,
+    origin: FloatArray | None = None,
 ) -> tuple[float, float, float]:
     """Feed the burr centre (spindle on; guarded) from ``start`` (reached at 1 mm/s; None:
     from where it is) to ``end``; the rig times at which the feed began and ended, and how
     far short of ``end`` it ended (mm). ``watch(t0)``: a stop condition for the feed begun
-    at ``t0`` (it ends the feed early)."""
+    at ``t0`` (it ends the feed early). ``origin``: where the arm's command stands when
+    ``start`` is None (None: the measured tip). The arm moves its command, and under thrust
+    the tip lags it by microns, so a feed timed from the tip comes out short without a stop."""
     rig.spindle.set_running(True)
     if start is not None:
         rig.arm.follow(Points(R, start[None]), 1.0, max_force_n)
-    here = rig.arm.tip().xyz[0]
+        here = start
+    elif origin is not None:
+        here = origin
+    else:
+        here = rig.arm.tip().xyz[0]
     t0 = rig.now_s()
     stop = watch(t0) if watch is not None else None
     rig.arm.follow(Points(R, end[None]), feed_mm_s, max_force_n, stop)
@@ -253,6 +260,7 @@ class StateAdaptiveDrill(MillingController):
                 c.max_drilling_force_n,
                 start,
                 watch.begin if watch is not None else None,
+                ax.centre(d, r),
             )
             context.passes += 1
             if watch is not None:  # the readings it judged (a reading is read once)

@@ -28,13 +28,12 @@ from biomill_core.values import Anatomy, TaskConstraint
 from biomill_plugins.priors.cochlea import COCHLEOSTOMY_SITE, ROUND_WINDOW
 from biomill_tasks import contour
 
-GAMMA_TH = {"force_breakthrough": 0.5765, "reference_stiffness": 0.01}
+GAMMA_TH = {"force_breakthrough": 0.5718, "reference_stiffness": 0.6352}
 """The drill's Gamma_th per perceiver, by the rule of scripts/calibrate_cochleostomy.py on
-cochlea seeds 2000-2005 (docs/method.md): passive at the refinement feed 0.0025 mm/s
-(2026-12-23, fourteenth round), the midpoint between the largest joint fall before a break
-and the smallest at it, with drop_full 1 (0.554 at 0.01 mm/s, 2026-12-18);
-active, no threshold separates (three of six breaks read 0.00-0.23 at the next probe, below
-the largest intact reading 0.30), so the rule's fallback, the smallest valid value."""
+cochlea seeds 2000-2005 (docs/method.md), re-run after the feed's timing fix (2026-12-24,
+sixteenth round): the midpoint between the largest index before a break and the smallest at
+it, passive (drop_full 1, refinement feed 0.0025 mm/s) 0.155 / 0.988, active 0.281 / 0.990.
+With the timing bug the active index had no separating threshold (0.01, the fallback)."""
 
 
 @dataclass(frozen=True)

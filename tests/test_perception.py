@@ -294,6 +294,15 @@ def test_force_breakthrough_by_hand() -> None:
     assert perc.estimate([], _samples([rising])).gamma_trans == pytest.approx(0.0)
 
 
+def test_force_breakthrough_reads_a_break_under_a_low_refinement_thrust() -> None:
+    # Unit: one pair of passes, the thrust of calibration seed 2050 (0.046 N, ended at it).
+    perc = ForceBreakthrough(ForceBreakthroughConfig())
+    low = ([0.046] * 20, [0.02] * 20)
+    broke = ([0.046] * 5 + [0.0] * 15, [0.02] * 5 + [0.0] * 15)
+    assert perc.estimate([], _samples([low, broke])).gamma_trans == pytest.approx(1.0)
+    assert perc.estimate([], _samples([low, low])).gamma_trans == pytest.approx(0.0)
+
+
 def test_force_breakthrough_needs_milling_samples() -> None:
     with pytest.raises(InputError, match="while milling"):
         ForceBreakthrough(ForceBreakthroughConfig()).estimate([], [])

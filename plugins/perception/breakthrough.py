@@ -43,12 +43,14 @@ from biomill_plugins.perception.stiffness import mean_estimate
 @dataclass(frozen=True)
 class ForceBreakthroughConfig:
     """``drop_full``: the joint relative fall of thrust and torque that counts as a full
-    breakthrough (Gamma 1); ``min_engaged_n``: thrust below which the drill has not engaged
-    (F/T noise ~0.003 N); ``smooth_samples``: the moving average's length (readings);
+    breakthrough (Gamma 1); ``min_engaged_n``: thrust below which the drill has not engaged;
+    ``smooth_samples``: the moving average's length (readings);
     ``sigma_f``: the noise floor of Gamma in sigma_b."""
 
     drop_full: float = 1.0  # the cochleostomy's calibration (tasks/cochleostomy.py)
-    min_engaged_n: float = 0.05
+    # three sd of one axis's raw F/T noise (1/320 N, docs/sim-world.md); 0.05 N hid a break
+    # under a 0.046 N refinement thrust (docs/method.md, cochleostomy, seventeenth round)
+    min_engaged_n: float = 0.01
     smooth_samples: int = 5
     sigma_f: float = 0.02
 

@@ -12,6 +12,8 @@ The rule, written before the first run (docs/method.md, "Cochleostomy: calibrati
    smallest over the positives. The threshold on the index is their midpoint if n- < p+,
    else p+ (catch every breakthrough; early stops are then accepted).
 3. Passive: Gamma_th stays 0.5 and drop_full = 2 x threshold. Active: Gamma_th = threshold.
+   (2 x threshold exceeds drop_full's range, so in practice drop_full 1 and Gamma_th = the
+   threshold for both; docs/method.md, "Calibration".)
 
 Usage: ``calibrate_cochleostomy.py [PERCEIVER ...] [--set=KEY=VALUE ...]`` (the overrides
 apply to every run, e.g. ``--set=controller.refine_feed_mm_s=0.005``). Prints the labelled
@@ -39,6 +41,7 @@ COMMON = ["task.name=cochleostomy", "recorder.name=null", "calibrator.name=oracl
 SETS = {
     # detection off: the feed is not watched either (the watch only ends a detecting layer)
     "force_breakthrough": [
+        "perceiver.name=force_breakthrough",
         "perceiver.drop_full=1.0",
         "controller.gamma_th=1.0",
         "controller.watch_feed=false",

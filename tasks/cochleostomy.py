@@ -8,7 +8,10 @@ is the entry, its normal the site's (the axis must pass the access), D_P the pri
 thickness there. The drill controllers (plugins/controllers/drill.py) drill in layers that
 shrink as the cap thins and sense breakthrough passively from the force and torque
 transients (``force_breakthrough``, Coulson et al. 2008) or actively by the cap's stiffness
-(``reference_stiffness``).
+(``reference_stiffness``, the default: the perceiver whose experiment rows met the issue's
+target on seeds 400-419 and 420-439, docs/method.md). ``component_defaults`` sets the default
+perceiver's Gamma_th; with ``--set perceiver.name=force_breakthrough`` set
+``controller.gamma_th`` from GAMMA_TH too, as the experiment does.
 
 The microscope sees the whole promontory patch, so ``patch_centre`` registers it by its
 summit (the prior's ``promontory_apex``), not by the centre of view; the dome's yaw comes
@@ -70,12 +73,12 @@ class Cochleostomy(Task):
             "detector": "classical_tip",
             "calibrator": "hybrid",
             "trajectory": "open_loop_spline",
-            "perceiver": "force_breakthrough",
+            "perceiver": "reference_stiffness",
             "controller": "state_adaptive_drill",
         }
 
     def component_defaults(self) -> Mapping[str, Mapping[str, Any]]:
-        return {"controller": {"gamma_th": GAMMA_TH["force_breakthrough"]}}
+        return {"controller": {"gamma_th": GAMMA_TH["reference_stiffness"]}}
 
     def constraint(self, anatomy: Anatomy) -> TaskConstraint:
         marks = anatomy.landmarks

@@ -262,8 +262,7 @@ def test_task_names_its_specimen_and_every_role(
     defaults = t.default_components()
     assert set(defaults) == set(ROLES)
     assert defaults["prior"] == prior
-    want = "force_breakthrough" if task == "cochleostomy" else "reference_stiffness"
-    assert defaults["perceiver"] == want
+    assert defaults["perceiver"] == "reference_stiffness"
     for role, name in defaults.items():  # wiring: every default is an installed component
         kind = config.ROLES[role]
         assert name in registry.names(kind), f"{task}: {role} {name!r} is not installed"

@@ -480,6 +480,52 @@ class YieldingRig(ShellRig):
         return TipTrace(np.array(self.times)[keep], Points(R, xyz))
 
 
+class SeamRig(YieldingRig):
+    """A YieldingRig whose milling passes read 2 N of thrust and the full yield only while
+    the burr cuts along the path, from one point to the next: nothing on the moves in and
+    out, and nothing on a closed pass's return to its first point, where the burr meets the
+    groove it cut as it began (as the world's burr does)."""
+
+    def __init__(self, path: np.ndarray, thickness: np.ndarray, yield_mm: np.ndarray) -> None:
+        super().__init__(path, thickness, yield_mm)
+        self.wrenches: list[Wrench] = []
+        measured = self._arm.follow
+
+        def follow(p: Points[R], speed: float, max_force_n: float = np.inf) -> None:
+            start, t0, n0 = self._arm._tip.copy(), self.t, len(self.times)
+            measured(p, speed, max_force_n)
+            poly = np.vstack([start[None], p.xyz])
+            s_vert = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(poly, axis=0), axis=1))]
+            t = np.array(self.times[n0:])
+            seg = np.clip(np.searchsorted(s_vert, speed * (t - t0)) - 1, 0, len(poly) - 2)
+            # a refinement pass: start, above, the path's N points, the first again, out
+            cutting = (seg >= 2) & (seg <= len(poly) - 4) & self.spindle.running
+            for k, (tk, on) in enumerate(zip(t, cutting, strict=True)):
+                if not on:
+                    self.points[n0 + k] = self.points[n0 + k] - [0.0, 0.0, self.yield_mm[0]]
+                self.wrenches.append(Wrench(np.array([0.0, 0.0, -2.0 * on]), np.zeros(3), tk))
+
+        self._arm.follow = follow  # type: ignore[method-assign]
+        self._ft.stream = lambda since_s: [w for w in self.wrenches if w.time_s > since_s]  # type: ignore[method-assign]
+
+
+def test_a_closed_pass_reads_its_first_point_only_where_it_cuts_it() -> None:
+    # Unit: the path point of one closed refinement pass. The plunge in, the return over the
+    # pass's own start and the move out are no point's thrust or yield; before this, point 0
+    # averaged them in (a quarter of its neighbours' thrust in the world: a false through).
+    plan = _plan()
+    yield_mm = np.full(N, 0.006)
+    rig = SeamRig(plan.surface_path.points.xyz, np.full(N, 0.34), yield_mm)
+    ctl = StateAdaptive(StateAdaptiveConfig(n_probes=4))
+    ctx = ctl.start(plan)
+    pts, idx = ctl._loop(ctx, np.full(N, 0.1))
+    assert idx[0] == idx[-1] == idx[-2] == -1  # in, out and the return to the start
+    rig.spindle.set_running(True)
+    done = ctl._mill(ctx, rig, pts, idx)
+    np.testing.assert_allclose(done.thrust_n, 2.0)
+    np.testing.assert_allclose(done.yield_mm, yield_mm, atol=1e-12)
+
+
 def test_a_held_lag_stays_at_penetrated_points_and_updates_elsewhere() -> None:
     # hold_penetrated_lag: segment 0 (through) is re-milled at its executed command, depth
     # plus the lag it had, and that lag does not take up the walls' yield of this pass.

@@ -875,7 +875,9 @@ class StateAdaptive(MillingController):
     def _loop(self, ctx: ControlContext, depth_mm: FloatArray) -> tuple[FloatArray, IntArray]:
         """One pass along the path at ``depth_mm`` below the measured surface: in from above
         the first point, along the path (closed: back to the first), out upwards, so there is
-        no plunge mid-groove. Returns the points ({R}) and their path indices (-1: in, out)."""
+        no plunge mid-groove. Returns the points ({R}) and their path indices (-1: in, out,
+        and a closed pass's return to its first point, where the burr meets what it cut as
+        it began)."""
         plan = ctx.plan
         # d_k is the depth below the measured surface: where it lies above the planned one
         # (offset > 0) the burr goes that much less deep in the plan's terms.
@@ -887,7 +889,8 @@ class StateAdaptive(MillingController):
         lift = plan.burr_radius_mm + plan.safety_mm
         above = centres[0] + lift * plan.surface_path.normals.uvw[0]
         pts = np.vstack([above, centres[order], centres[order[-1]] + (above - centres[0])])
-        return pts, np.r_[-1, order, -1]
+        index = np.r_[np.arange(len(centres)), [-1] if plan.surface_path.closed else []]
+        return pts, np.r_[-1, index, -1].astype(np.int64)
 
     def _pass_lag(self, ctx: ControlContext) -> FloatArray | float:
         """The deflection compensation of a pass after S_open. At penetrated points it is the
@@ -957,12 +960,20 @@ class StateAdaptive(MillingController):
         poly = np.vstack([start[None], pts])
         s_vert = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(poly, axis=0), axis=1))]
         vertex_idx = np.r_[-1, idx]  # vertex 0 is the start: no path point
+        first = _first_visits(vertex_idx)
 
         def nearest(times: FloatArray) -> IntArray:
+            """The path point nearest each reading along the pass; -1 off the path's own
+            segments (the moves in and out) and where the pass comes back to a point it
+            has cut (a closed loop's return to its start). Both read the plunge or the
+            burr's own fresh groove: a closed pass's first point read a quarter of its
+            neighbours' thrust and yield or less, a false through and a short lag."""
             s_t = c.feed_mm_s * (times - t0)
-            k = np.clip(np.searchsorted(s_vert, s_t), 1, len(s_vert) - 1)
-            k -= (s_t - s_vert[k - 1]) < (s_vert[k] - s_t)
-            out: IntArray = vertex_idx[k]
+            hi = np.clip(np.searchsorted(s_vert, s_t), 1, len(s_vert) - 1)
+            lo = hi - 1
+            k = np.where((s_t - s_vert[lo]) < (s_vert[hi] - s_t), lo, hi)
+            on_path = (vertex_idx[lo] >= 0) & (vertex_idx[hi] >= 0) & first[k]
+            out: IntArray = np.where(on_path, vertex_idx[k], -1)
             return out
 
         n_path = len(ctx.plan.surface_path)
@@ -1020,6 +1031,17 @@ class StateAdaptive(MillingController):
                 ctx.boundary.path_indices.tolist(),
                 ctx.boundary.gamma_i.tolist(),
             )
+
+
+def _first_visits(vertex_idx: IntArray) -> NDArray[np.bool_]:
+    """Whether each vertex of a pass (its path index, -1 for none) lies in the first run of
+    consecutive vertices with its index: a later run comes back over the burr's own cut."""
+    starts = np.r_[True, vertex_idx[1:] != vertex_idx[:-1]]
+    run = np.cumsum(starts) - 1
+    first_run = np.zeros(int(starts.sum()), dtype=bool)
+    first_run[np.unique(vertex_idx[starts], return_index=True)[1]] = True
+    out: NDArray[np.bool_] = first_run[run] & (vertex_idx >= 0)
+    return out
 
 
 @hookimpl

@@ -675,7 +675,10 @@ def test_a_thrust_drop_marks_a_point_through_and_refinement_clamps_it() -> None:
 
 
 def _clear_with_first_points_through(
-    clearing_pass_mm: float, through_clearing_mm: float, through_step_mm: float = 0.01
+    clearing_pass_mm: float,
+    through_clearing_mm: float,
+    through_step_mm: float = 0.01,
+    neighbour_reach_mm: float = 0.0,
 ) -> tuple[ControlContext, list[np.ndarray], ShellRig]:
     """S_term's clearing from 0.2 mm everywhere, the first 8 points already through by
     their thrust (this rig's thrust never drops)."""
@@ -688,6 +691,8 @@ def _clear_with_first_points_through(
         clearing_pass_mm=clearing_pass_mm,
         through_clearing_mm=through_clearing_mm,
         through_step_mm=through_step_mm,
+        neighbour_reach_mm=neighbour_reach_mm,
+        neighbour_points=3,
     )
     ctl = StateAdaptive(cfg)
     ctx = ctl.start(plan)
@@ -750,6 +755,20 @@ def test_the_thrust_guided_clearing_goes_in_the_through_step() -> None:
     assert len(seen) == 4  # 0.02 mm in passes of 0.005
     np.testing.assert_allclose(ctx.depth_mm[:8], 0.2)
     np.testing.assert_allclose(ctx.depth_mm[8:], 0.22, atol=1e-12)
+
+
+def test_the_clearing_keeps_points_near_a_through_one_within_reach_of_its_depth() -> None:
+    # Unit: the path point. Points 0-7 are through at 0.2 mm; points within 3 of them
+    # (8-10, and N-3..N-1 across the closed path's seam) stop 0.012 mm below that, in the
+    # 0.005 steps; every other point goes the clearing's whole 0.03.
+    ctx, _, _ = _clear_with_first_points_through(
+        0.03, 0.0, through_step_mm=0.005, neighbour_reach_mm=0.012
+    )
+    near = np.r_[8:11, N - 3 : N]
+    np.testing.assert_allclose(ctx.depth_mm[:8], 0.2)
+    np.testing.assert_allclose(ctx.depth_mm[near], 0.212, atol=1e-12)
+    far = np.setdiff1d(np.arange(8, N), near)
+    np.testing.assert_allclose(ctx.depth_mm[far], 0.23, atol=1e-12)
 
 
 @pytest.mark.parametrize("follows", [True, False])

@@ -53,7 +53,7 @@ from typing import Annotated, Any, NamedTuple
 import numpy as np
 from annotated_types import Ge, Gt, Le, Lt
 from numpy.typing import NDArray
-from scipy.ndimage import convolve1d
+from scipy.ndimage import convolve1d, minimum_filter1d
 
 from biomill_core.arrays import FloatArray, IntArray
 from biomill_core.component import ComponentSpec
@@ -204,6 +204,12 @@ class StateAdaptiveConfig:
     # step of Delta d_r overcut 10-16 um at the pass that broke through (a fifth to a third of
     # the mouse path's points, docs/method.md, tenth round); the mouse dura allows 15.
     through_step_mm: Annotated[float, Gt(0.0), Le(0.05)] = 0.01
+    # In the thrust-guided clearing, no point goes more than this below the shallowest depth
+    # at which a point within ``neighbour_points`` of it was flagged through (0: off). The
+    # flanks of a through groove keep a point's thrust up (mouse 5001: 0.9 N before and 24 um
+    # past through, no drop), while its neighbours' drops say where the inner table lies.
+    neighbour_reach_mm: Annotated[float, Ge(0.0), Le(0.05)] = 0.0
+    neighbour_points: Annotated[int, Ge(1), Le(20)] = 3
     # Our extension: after the clearing, probe every location once more (_final_probe).
     final_probe: bool = False
     # How far past contact the final probe presses (0: d_m, probe_depth_mm). A surgeon
@@ -850,6 +856,7 @@ class StateAdaptive(MillingController):
                 through = ctx.through_points
                 step = np.minimum(ctx.depth_mm + c.through_step_mm, cap)
                 target = step if through is None else np.where(through, ctx.depth_mm, step)
+                target = np.maximum(np.minimum(target, self._neighbour_cap(ctx)), ctx.depth_mm)
                 if np.all(target <= ctx.depth_mm + 1e-9):
                     break
                 pts, idx = self._loop(ctx, target + self._pass_lag(ctx))
@@ -871,6 +878,20 @@ class StateAdaptive(MillingController):
                 self._keep_lag(ctx, self._mill(ctx, rig, pts, idx).yield_mm)
             ctx.depth_mm = cap
         rig.spindle.set_running(False)
+
+    def _neighbour_cap(self, ctx: ControlContext) -> FloatArray | float:
+        """``neighbour_reach_mm`` below the shallowest through-flagged depth within
+        ``neighbour_points`` of each point (inf where none is, or the switch is off)."""
+        c, through = self.config, ctx.through_points
+        if c.neighbour_reach_mm <= 0.0 or through is None or not through.any():
+            return np.inf
+        flagged = np.where(through, ctx.depth_mm, np.inf)
+        size = 2 * c.neighbour_points + 1
+        if ctx.plan.surface_path.closed:
+            near = minimum_filter1d(flagged, size, mode="wrap")
+        else:
+            near = minimum_filter1d(flagged, size, mode="nearest")
+        return near + c.neighbour_reach_mm
 
     def _loop(self, ctx: ControlContext, depth_mm: FloatArray) -> tuple[FloatArray, IntArray]:
         """One pass along the path at ``depth_mm`` below the measured surface: in from above

@@ -49,7 +49,9 @@ MOUSE_GAMMA_TH = 0.4944  # printed 0.4944 (local balanced accuracy 0.860, global
 # 5 um steps where a thrust drop shows a point through and everywhere in refinement, the lag
 # following the yield there, no through clearing, a 60 um clearing reach and a last probe
 # round. Adopted by a rule written before its runs on calibration scans 4000-4003: fewer
-# membrane damages than the shared settings' 3 of 4 (docs/method.md, twelfth round).
+# membrane damages than the shared settings' 3 of 4 (docs/method.md, twelfth round). The
+# clearing's 10 um neighbour reach, by the twentieth round's rule on the same scans: 1 dura
+# damage against 2, 7 successes as before (docs/method.md).
 MOUSE_CONTROLLER = {
     "through_lag_follows_yield": True,
     "through_step_mm": 0.005,
@@ -57,6 +59,7 @@ MOUSE_CONTROLLER = {
     "clearing_pass_mm": 0.06,
     "final_probe": True,
     "refine_step_mm": 0.005,
+    "neighbour_reach_mm": 0.01,
 }
 
 Shape = Literal["circle", "square", "obround", "cross_suture_circle"]

@@ -9,6 +9,7 @@ from typing import Any
 
 import pytest
 
+from biomill_core.errors import InputError
 from biomill_core.registry import Registry
 from biomill_plugins.experiments import cranial, trials, window
 from biomill_plugins.experiments.trials import Trial
@@ -74,6 +75,31 @@ def test_cranial_runs_every_geometry_on_each_scan(monkeypatch: pytest.MonkeyPatc
         runs = [o for o, _ in rec.calls if f"task.shape={g}" in o]
         assert sorted(o[-1] for o in runs) == sorted(f"backend.scan={n}" for n in out["scans"])
     assert len(rec.calls) == 2 * len(cranial.GEOMETRIES)
+
+
+def test_cranial_runs_the_named_scans_with_seeds_by_their_name_order(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    rec = Recorder()
+    monkeypatch.setattr(trials, "run_trial", rec)
+    cfg = cranial.CranialConfig(
+        scan=("C57BL_10J_", "C57BL6_J_"), geometry=("circle",), seed=4000, workers=1
+    )
+    out: dict[str, Any] = dict(cranial.Cranial(cfg).run(Registry.load()))
+    assert out["scans"] == ["C57BL6_J_", "C57BL_10J_"]
+    assert sorted((o[-1], s) for o, s in rec.calls) == [
+        ("backend.scan=C57BL6_J_", 4000),
+        ("backend.scan=C57BL_10J_", 4001),
+    ]
+
+
+def test_cranial_names_the_valid_scans_for_an_unknown_one(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(trials, "run_trial", Recorder())
+    cfg = cranial.CranialConfig(scan=("C57BL6_J_", "NOPE"), workers=1)
+    with pytest.raises(InputError, match=r"scan NOPE is not in .*; valid: A_J_, B6AF1_J_"):
+        cranial.Cranial(cfg).run(Registry.load())
+    with pytest.raises(ValueError, match="keeps only the first 1 of the 2 scans named"):
+        cranial.CranialConfig(scan=("A_J_", "B6AF1_J_"), scans=1)
 
 
 def test_cranial_rejects_an_unknown_geometry() -> None:

@@ -3,8 +3,9 @@ simulation.
 
 Every geometry of the mouse task (circle, obround, square and the large circle across the
 sagittal suture) is milled autonomously on each of the first ``scans`` CT scans of
-``targets`` (maga2017 layout), with the task's default components (the paper's pipeline:
-stereo, segmentation, semantic registration, hybrid calibration, state-adaptive control).
+``targets`` (maga2017 layout; or of those named by ``scan``), with the task's default
+components (the paper's pipeline: stereo, segmentation, semantic registration, hybrid
+calibration, state-adaptive control).
 Outcomes come from each scan's truth (the backend's evaluator). The paper: 15 of 15 windows
 succeeded, 8.0-46.5 min each.
 """
@@ -33,11 +34,15 @@ DURA_TOLERANCES_MM = (0.005, 0.010, 0.015, 0.030)
 
 @dataclass(frozen=True)
 class CranialConfig(CampaignOptions):
-    """``targets``: maga2017-layout directory ("" = the shared one); ``scans``: how many of
-    its scans (in name order, 0 = all); ``geometry``: which window shapes; ``sets``: extra
-    ``role.param=value`` overrides applied to every run."""
+    """``targets``: maga2017-layout directory ("" = the shared one); ``scan``: only these of
+    its scans, by name (default: every one); ``scans``: how many of them (in name order, 0 =
+    all); ``geometry``: which window shapes; ``sets``: extra ``role.param=value`` overrides
+    applied to every run. Rig seeds are ``seed`` + a scan's place in the name order of the
+    chosen ones, so a calibration or development set is chosen by name without a directory
+    of its own."""
 
     targets: str = ""
+    scan: tuple[str, ...] = ()
     scans: int = 4
     geometry: tuple[str, ...] = GEOMETRIES
     controller: str = "state_adaptive"
@@ -48,6 +53,11 @@ class CranialConfig(CampaignOptions):
         super().__post_init__()
         if self.scans < 0:
             raise ValueError(f"scans must be >= 0 (0 = all), got {self.scans}")
+        if self.scans and len(set(self.scan)) > self.scans:
+            raise ValueError(
+                f"scans {self.scans} keeps only the first {self.scans} of the"
+                f" {len(set(self.scan))} scans named; name fewer or set scans to 0"
+            )
         bad = [g for g in self.geometry if g not in GEOMETRIES]
         if bad or not self.geometry:
             raise ValueError(f"geometry {bad or '()'} is not valid; valid: {', '.join(GEOMETRIES)}")
@@ -65,6 +75,12 @@ class Cranial(Experiment):
         names = sorted(r.name for r in list_targets(root))
         if not names:
             raise InputError(f"no targets in {str(root)!r}")
+        unknown = sorted(set(c.scan) - set(names))
+        if unknown:
+            raise InputError(
+                f"scan {', '.join(unknown)} is not in {str(root)!r}; valid: {', '.join(names)}"
+            )
+        names = [n for n in names if n in c.scan] if c.scan else names
         names = names[: c.scans] if c.scans else names
         base = [
             "task.name=mouse_cranial_window",

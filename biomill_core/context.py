@@ -64,6 +64,7 @@ class ControlContext:
     thrust_n: FloatArray | None = None  # the last full refinement pass's axial thrust, per point
     through_points: NDArray[np.bool_] | None = None  # points judged through by a thrust drop
     held_since: int | None = None  # refinements done when a held region's turn came
+    reprobed: bool = False  # every location probed once more before stopping (once a run)
     states: list[MillingState] = field(default_factory=list)
     fault: str | None = None
 

@@ -969,3 +969,101 @@ def test_each_phase_of_the_held_procedure_gets_max_refinements(held_turn: bool) 
     else:
         assert ctx.state is MillingState.ABORTED
         assert ctx.fault == "no termination after 8 refinements"
+
+
+def test_segments_that_read_full_support_refine_in_the_intact_step() -> None:
+    # Unit: the path point. Segment 0's probe reads Gamma_i 0.05 (< intact_gamma 0.1): its
+    # points go intact_step_mm deeper; the others (0.3) Delta d_r.
+    cfg = StateAdaptiveConfig(
+        n_probes=4, refine_step_mm=0.01, intact_step_mm=0.015, hanning_points=3
+    )
+    ctl = StateAdaptive(cfg)
+    ctx = ctl.start(_plan())
+    probes = probe_indices(N, 4)
+    ctx.gamma_by_index = {i: (0.05 if k == 0 else 0.3) for k, i in enumerate(probes)}
+    ctx.depth_mm = np.full(N, 0.2)
+    ctl._begin_refinement(ctx)
+    target = ctx.refinement_target_mm
+    assert target is not None
+    seg0 = segment_of(N, probes, closed=True) == 0
+    inner = seg0 & np.roll(seg0, 1) & np.roll(seg0, -1)
+    outer = ~seg0 & np.roll(~seg0, 1) & np.roll(~seg0, -1)
+    assert inner.sum() >= 10 and outer.sum() >= 30
+    np.testing.assert_allclose(target[inner], 0.215, atol=1e-12)
+    np.testing.assert_allclose(target[outer], 0.21, atol=1e-12)
+    off = StateAdaptive(dataclasses.replace(cfg, intact_step_mm=0.0))
+    ctx_off = off.start(_plan())
+    ctx_off.gamma_by_index, ctx_off.depth_mm = dict(ctx.gamma_by_index), np.full(N, 0.2)
+    off._begin_refinement(ctx_off)
+    assert ctx_off.refinement_target_mm is not None
+    np.testing.assert_allclose(ctx_off.refinement_target_mm, 0.21, atol=1e-12)
+
+
+def test_an_intact_step_below_delta_d_r_is_refused() -> None:
+    with pytest.raises(ValueError, match="intact_step_mm"):
+        StateAdaptiveConfig(refine_step_mm=0.01, intact_step_mm=0.005)
+
+
+class _SpreadThenEven(BoundaryPerceiver):
+    """An active perceiver double: every location penetrated; Gamma_i spread (sigma_b 0.5)
+    while any location has been probed only once, even (sigma_b 0) once all have twice."""
+
+    needs_probes = True
+
+    def __init__(self, even_after: int = 2) -> None:
+        self.even_after = even_after
+
+    def estimate(
+        self, probes: Sequence[ProbeResponse], milling: Sequence[MillingSample]
+    ) -> BoundaryEstimate:
+        idx = np.array(probe_indices(N, 4))
+        counts = [sum(p.path_index == i for p in probes) for i in idx]
+        even = min(counts) >= self.even_after
+        gamma = np.full(4, 0.95) if even else np.array([0.7, 0.95, 0.7, 0.95])
+        return BoundaryEstimate(gamma, float(gamma.mean()), 0.0 if even else 0.5, idx)
+
+
+@pytest.mark.parametrize("even_after", [2, 3])
+def test_every_location_is_probed_once_more_before_stopping_for_the_operator(
+    even_after: int,
+) -> None:
+    # Unit: one run. Every location penetrated at the first perception, but sigma_b holds
+    # U_k over U_term: with reprobe_before_abort every location is probed once more. Even
+    # then (even_after 2) the run terminates; still spread (3), it stops for the operator
+    # after that one extra round.
+    plan = _plan()
+    rig = ShellRig(plan.surface_path.points.xyz, np.full(N, 0.25))
+    cfg = StateAdaptiveConfig(
+        n_probes=4,
+        u_term=0.1,
+        reprobe_before_abort=True,
+        clearing_pass_mm=0.0,
+        probe_depth_mm=0.03,
+        probe_step_mm=0.002,
+    )
+    ctl = StateAdaptive(cfg)
+    ctx = ctl.start(plan)
+    ctx.enter(MillingState.PERC)
+    ctl.step(ctx, rig, _SpreadThenEven(even_after), NullRecorder(NoConfig()))
+    assert len(ctx.probes) == 8  # the first round, and once more
+    assert sorted(p.path_index for p in ctx.probes) == sorted(probe_indices(N, 4) * 2)
+    if even_after == 2:
+        assert ctx.state is MillingState.TERM and ctx.fault is None
+    else:
+        assert ctx.state is MillingState.ABORTED
+        assert ctx.fault is not None and "every location is penetrated" in ctx.fault
+    assert not rig.spindle.running
+
+
+@pytest.mark.parametrize("zero", [True, False])
+def test_points_through_by_their_thrust_get_no_lag_when_so_configured(zero: bool) -> None:
+    # Unit: the path point. Points 0-3 are through by their thrust; every point holds a lag
+    # of 0.02 mm. With through_lag_zero their passes carry none; the rest keep theirs.
+    ctl = StateAdaptive(StateAdaptiveConfig(n_probes=4, through_lag_zero=zero))
+    ctx = ctl.start(_plan())
+    ctx.gamma_by_index = {i: 0.0 for i in probe_indices(N, 4)}
+    ctx.lag_mm = np.full(N, 0.02)
+    ctx.through_points = np.arange(N) < 4
+    lag = np.broadcast_to(ctl._pass_lag(ctx), (N,))
+    np.testing.assert_allclose(lag[:4], 0.0 if zero else 0.02)
+    np.testing.assert_allclose(lag[4:], 0.02)

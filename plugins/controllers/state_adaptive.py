@@ -187,6 +187,12 @@ class StateAdaptiveConfig:
     # re-milling pass at the clamped depth went deeper by the difference (14 um on one mouse
     # pass, docs/method.md, tenth round).
     through_lag_follows_yield: bool = False
+    # With it: no deflection compensation at all at points a thrust drop showed through. The
+    # yield of the pass that broke through is still that of the bone it cut, and re-passes
+    # at their clamped depth with that lag cut 5-6 um deeper each (development mouse 5002's
+    # square, docs/method.md, twenty-first round); nothing is left under them to hold the burr
+    # up.
+    through_lag_zero: bool = False
     # Our extension: a path point whose axial thrust in a refinement pass falls below this
     # share of its highest thrust in the passes before is judged through and clamped like a
     # penetrated segment (0: off, the paper's per-segment clamp). A probe's
@@ -223,6 +229,20 @@ class StateAdaptiveConfig:
     # at most through_step_mm (the paper's localized depth control); each phase gets
     # max_refinements. "": nothing held; a plan without the region holds nothing either.
     held_region: str = ""
+    # Our extension: Delta d_r is the paper's "conservative increment ... under remaining
+    # sigma_b"; where a segment's probe still reads full support (Gamma_i below
+    # intact_gamma) the step is intact_step_mm instead (0: off). On development mouse 5000's
+    # square no segment read Gamma_i >= 0.1 with less than ~20 um of bone left under it, and
+    # 5 um steps took ~16 refinements through the 120 -> 30 um before (docs/method.md,
+    # twenty-first round).
+    intact_step_mm: Annotated[float, Ge(0.0), Le(0.05)] = 0.0
+    intact_gamma: Annotated[float, Ge(0.0), Le(1.0)] = 0.1
+    # Our extension: when every location is penetrated but U_k >= U_term, probe every
+    # location once more (penetrated ones too, once a run) before stopping for the operator.
+    # Their retained Gamma_i date from when each first crossed Gamma_th, while the rest was
+    # still being refined; their spread is what holds sigma_b up (development mouse 5001's
+    # obround stopped so with its flap free, docs/method.md, twenty-first round).
+    reprobe_before_abort: bool = False
 
     def __post_init__(self) -> None:
         if self.n_probes < 2:
@@ -261,6 +281,15 @@ class StateAdaptiveConfig:
             raise ValueError("max_lag_mm and lag_gain must be >= 0")
         if self.clearing_pass_mm < 0 or self.clearing_passes < 0:
             raise ValueError("clearing_pass_mm and clearing_passes must be >= 0")
+        if 0.0 < self.intact_step_mm < self.refine_step_mm:
+            raise ValueError(
+                f"intact_step_mm must be 0 (off) or >= refine_step_mm = {self.refine_step_mm}, "
+                f"got {self.intact_step_mm}"
+            )
+        if self.intact_gamma >= self.gamma_th:
+            raise ValueError(
+                f"intact_gamma must lie below gamma_th = {self.gamma_th}, got {self.intact_gamma}"
+            )
         if self.spark_out_passes < 0:
             raise ValueError(f"spark_out_passes must be >= 0, got {self.spark_out_passes}")
         if self.surface_slope_weight < 0 or self.max_surface_offset_mm <= 0:
@@ -648,6 +677,15 @@ class StateAdaptive(MillingController):
             ctx.fault = f"no termination after {c.max_refinements} refinements{which}"
             ctx.enter(MillingState.ABORTED)
             return
+        if (
+            c.reprobe_before_abort
+            and not ctx.reprobed
+            and min(ctx.gamma_by_index.values()) >= c.gamma_th
+        ):
+            ctx.reprobed = True
+            ctx.probes.extend(self._probe_all(ctx, rig, rec, c.probe_depth_mm))
+            self._perceive(ctx, rig, perceiver, rec)  # decide again on the fresh responses
+            return
         if min(ctx.gamma_by_index.values()) >= c.gamma_th:
             # every location is penetrated, so refinement would mill nothing and no location
             # is left to probe: U_k can no longer fall. Hand over to the operator.
@@ -731,15 +769,22 @@ class StateAdaptive(MillingController):
         """S_term's exit check (``final_probe``): every location probed once more at the
         perception's load, penetrated ones too, as a surgeon presses the flap to see it loose;
         the load breaks what thin ligament the clearing left."""
+        self._probe_all(ctx, rig, rec, self.config.final_probe_depth_mm or None)
+
+    def _probe_all(
+        self, ctx: ControlContext, rig: Rig, rec: Recorder, depth_mm: float | None
+    ) -> list[ProbeResponse]:
+        """Every location probed once (``depth_mm`` past contact, d_m if None; spindle off)."""
         path = ctx.plan.surface_path
         slope_weight = self.config.surface_slope_weight
         quad = WindowQuadric.fit(path.points.xyz, path.normals.uvw, slope_weight)
         centroid = path.points.xyz.mean(axis=0)
         previous = {p.path_index: p for p in ctx.probes}
         rig.spindle.set_running(False)
-        depth = self.config.final_probe_depth_mm or self.config.probe_depth_mm
-        for i in probe_indices(len(path), self.config.n_probes):
-            self._probe_at(ctx, rig, rec, i, quad, centroid, previous.get(i), depth)
+        return [
+            self._probe_at(ctx, rig, rec, i, quad, centroid, previous.get(i), depth_mm)
+            for i in probe_indices(len(path), self.config.n_probes)
+        ]
 
     def _penetrated(self, ctx: ControlContext) -> NDArray[np.bool_]:
         """Path points judged through: in a penetrated segment, or by their own thrust."""
@@ -771,14 +816,21 @@ class StateAdaptive(MillingController):
         return bool(np.all(self._penetrated(ctx)[~held]))
 
     def _step(self, ctx: ControlContext) -> FloatArray | float:
-        """Delta d_r, or ``through_step_mm`` in the segments with a point through by its thrust."""
+        """Delta d_r; ``intact_step_mm`` in segments whose Gamma_i reads full support; and
+        ``through_step_mm`` in the segments with a point through by its thrust."""
         c = self.config
-        if ctx.through_points is None or not ctx.through_points.any() or not ctx.gamma_by_index:
+        if not ctx.gamma_by_index:
             return c.refine_step_mm
+        step: FloatArray | float = c.refine_step_mm
+        if c.intact_step_mm > 0.0:
+            intact = self._gamma_by_point(ctx) < c.intact_gamma
+            step = np.where(intact, c.intact_step_mm, c.refine_step_mm)
+        if ctx.through_points is None or not ctx.through_points.any():
+            return step
         path = ctx.plan.surface_path
         seg = segment_of(len(path), sorted(ctx.gamma_by_index), path.closed)
         near = np.isin(seg, np.unique(seg[ctx.through_points]))
-        return np.where(near, c.through_step_mm, c.refine_step_mm)
+        return np.where(near, c.through_step_mm, step)
 
     def _begin_refinement(self, ctx: ControlContext) -> None:
         c, plan = self.config, ctx.plan
@@ -891,7 +943,8 @@ class StateAdaptive(MillingController):
             near = minimum_filter1d(flagged, size, mode="wrap")
         else:
             near = minimum_filter1d(flagged, size, mode="nearest")
-        return near + c.neighbour_reach_mm
+        out: FloatArray = near + c.neighbour_reach_mm
+        return out
 
     def _loop(self, ctx: ControlContext, depth_mm: FloatArray) -> tuple[FloatArray, IntArray]:
         """One pass along the path at ``depth_mm`` below the measured surface: in from above
@@ -920,9 +973,12 @@ class StateAdaptive(MillingController):
         c = self.config
         if not c.lag_compensation or ctx.lag_mm is None:
             return 0.0
+        lag = ctx.lag_mm
+        if c.through_lag_zero and ctx.through_points is not None:
+            lag = np.where(ctx.through_points, 0.0, lag)
         if not ctx.gamma_by_index or c.hold_penetrated_lag:
-            return ctx.lag_mm  # nothing known through yet, or held at penetrated points
-        return np.where(self._penetrated(ctx), 0.0, ctx.lag_mm)
+            return lag  # nothing known through yet, or held at penetrated points
+        return np.where(self._penetrated(ctx), 0.0, lag)
 
     def _thrust_drop(self, ctx: ControlContext, thrust_n: FloatArray, step_mm: FloatArray) -> None:
         """Mark the points whose thrust fell below ``through_thrust_ratio`` of their highest

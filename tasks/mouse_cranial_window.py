@@ -60,6 +60,10 @@ MOUSE_CONTROLLER = {
     "final_probe": True,
     "refine_step_mm": 0.005,
     "neighbour_reach_mm": 0.01,
+    # P2, by the rule on the calibration scans (docs/method.md, twenty-first round)
+    "intact_step_mm": 0.015,
+    "reprobe_before_abort": True,
+    "through_lag_zero": True,
 }
 
 Shape = Literal["circle", "square", "obround", "cross_suture_circle"]

@@ -1067,3 +1067,24 @@ def test_points_through_by_their_thrust_get_no_lag_when_so_configured(zero: bool
     lag = np.broadcast_to(ctl._pass_lag(ctx), (N,))
     np.testing.assert_allclose(lag[:4], 0.0 if zero else 0.02)
     np.testing.assert_allclose(lag[4:], 0.02)
+
+
+@pytest.mark.parametrize("increments", [False, True])
+def test_a_point_deeper_than_its_clamped_neighbours_advances_when_steps_are_smoothed(
+    increments: bool,
+) -> None:
+    # Unit: the path point. Points 0-9 are clamped at 0.1 mm; point 10, intact, sits at 0.3
+    # beside them. Smoothing the depth profile pulls its target below where it is, so it
+    # stays; smoothing the steps moves it by their Hanning mean (3/4 of 0.02, window 3).
+    n = 40
+    start = np.full(n, 0.3)
+    start[:10] = 0.1
+    gamma = np.where(np.arange(n) < 10, 0.9, 0.0)
+    t = refinement_target(start, gamma, 0.5, 0.02, 3, closed=False, increments=increments)
+    np.testing.assert_allclose(t[:10], 0.1)
+    np.testing.assert_allclose(t[20:], 0.32, atol=1e-12)
+    w = np.hanning(5)[1:-1]
+    if increments:
+        np.testing.assert_allclose(t[10], 0.3 + 0.02 * (w[1] + w[2]) / w.sum(), atol=1e-12)
+    else:
+        assert t[10] == pytest.approx(0.3)  # stalled

@@ -48,7 +48,7 @@ is refused and the run ends in S_term with the fault recorded (the run loop then
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Annotated, Any, NamedTuple
+from typing import Annotated, Any, Literal, NamedTuple
 
 import numpy as np
 from annotated_types import Ge, Gt, Le, Lt
@@ -243,6 +243,12 @@ class StateAdaptiveConfig:
     # still being refined; their spread is what holds sigma_b up (development mouse 5001's
     # obround stopped so with its flap free, docs/method.md, twenty-first round).
     reprobe_before_abort: bool = False
+    # With it: the refinement smooths each point's step, not the depth profile. Smoothing
+    # the depths never takes a point deeper than the weighted mean of its neighbours' depths
+    # plus the step, so a point deeper than its neighbours (beside a held run, or a clamped
+    # segment) stalls: development mouse 5000's cross-suture circle left 70-290 um under
+    # points with Gamma_i 0 for 20 refinements (docs/method.md, twenty-first round).
+    smooth_increments: bool = False
 
     def __post_init__(self) -> None:
         if self.n_probes < 2:
@@ -362,13 +368,20 @@ def refinement_target(
     step_mm: FloatArray | float,
     window: int,
     closed: bool,
+    increments: bool = False,
 ) -> FloatArray:
     """eq. refinement_update, Hanning-smoothed; penetrated points keep their executed depth.
-    ``step_mm`` is Delta d_r, or one per point."""
+    ``step_mm`` is Delta d_r, or one per point. ``increments``: smooth the step instead of
+    the depth profile, so that a point deeper than its neighbours still advances."""
     penetrated = gamma_by_point >= gamma_th
-    raw = np.where(penetrated, start, start + step_mm)
     w = np.hanning(window + 2)[1:-1]
-    smooth = convolve1d(raw, w / w.sum(), mode="wrap" if closed else "nearest")
+    mode: Literal["wrap", "nearest"] = "wrap" if closed else "nearest"
+    if increments:
+        inc = convolve1d(np.where(penetrated, 0.0, step_mm), w / w.sum(), mode=mode)
+        moved: FloatArray = np.where(penetrated, start, start + inc)
+        return moved
+    raw = np.where(penetrated, start, start + step_mm)
+    smooth = convolve1d(raw, w / w.sum(), mode=mode)
     target: FloatArray = np.where(penetrated, start, np.maximum(smooth, start))
     return target
 
@@ -847,7 +860,13 @@ class StateAdaptive(MillingController):
                 gamma_point = np.where(held, 1.0, gamma_point)  # held at its depth
         start = ctx.depth_mm.copy()
         target = refinement_target(
-            start, gamma_point, c.gamma_th, step, c.hanning_points, path.closed
+            start,
+            gamma_point,
+            c.gamma_th,
+            step,
+            c.hanning_points,
+            path.closed,
+            c.smooth_increments,
         )
         limit = plan.thickness.depths_mm + c.max_over_prior_mm
         # The limit holds below the measured surface and below the planned one alike; below

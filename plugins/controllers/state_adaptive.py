@@ -292,7 +292,7 @@ class StateAdaptiveConfig:
                 f"intact_step_mm must be 0 (off) or >= refine_step_mm = {self.refine_step_mm}, "
                 f"got {self.intact_step_mm}"
             )
-        if self.intact_gamma >= self.gamma_th:
+        if self.intact_step_mm > 0.0 and self.intact_gamma >= self.gamma_th:
             raise ValueError(
                 f"intact_gamma must lie below gamma_th = {self.gamma_th}, got {self.intact_gamma}"
             )

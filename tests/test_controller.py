@@ -721,21 +721,28 @@ def test_the_through_clearing_pass_goes_deeper_only_where_a_drop_showed_through(
     np.testing.assert_allclose(ctx.depth_mm[8:], 0.21, atol=1e-12)
 
 
+def _refinement_from(
+    cfg: StateAdaptiveConfig, gamma: list[float], through: np.ndarray | None = None
+) -> np.ndarray:
+    """The refinement target from 0.2 mm everywhere, the probes reading ``gamma``."""
+    ctl = StateAdaptive(cfg)
+    ctx = ctl.start(_plan())
+    ctx.gamma_by_index = dict(zip(probe_indices(N, cfg.n_probes), gamma, strict=True))
+    ctx.depth_mm = np.full(N, 0.2)
+    ctx.through_points = through
+    ctl._begin_refinement(ctx)
+    assert ctx.refinement_target_mm is not None
+    return ctx.refinement_target_mm
+
+
 def test_a_segment_with_a_thrust_through_point_refines_in_the_through_step() -> None:
     # Unit: the path point. Point 3 (segment 0) is through by its thrust: segment 0's other
     # points go through_step_mm deeper, the other segments Delta d_r; point 3 stays.
     cfg = StateAdaptiveConfig(
         n_probes=4, refine_step_mm=0.01, through_step_mm=0.004, hanning_points=3
     )
-    ctl = StateAdaptive(cfg)
-    ctx = ctl.start(_plan())
     probes = probe_indices(N, 4)
-    ctx.gamma_by_index = {i: 0.0 for i in probes}
-    ctx.depth_mm = np.full(N, 0.2)
-    ctx.through_points = np.arange(N) == 3
-    ctl._begin_refinement(ctx)
-    target = ctx.refinement_target_mm
-    assert target is not None
+    target = _refinement_from(cfg, [0.0] * 4, through=np.arange(N) == 3)
     seg0 = segment_of(N, probes, closed=True) == 0
     assert seg0[3]
     assert target[3] == pytest.approx(0.2)
@@ -977,26 +984,16 @@ def test_segments_that_read_full_support_refine_in_the_intact_step() -> None:
     cfg = StateAdaptiveConfig(
         n_probes=4, refine_step_mm=0.01, intact_step_mm=0.015, hanning_points=3
     )
-    ctl = StateAdaptive(cfg)
-    ctx = ctl.start(_plan())
     probes = probe_indices(N, 4)
-    ctx.gamma_by_index = {i: (0.05 if k == 0 else 0.3) for k, i in enumerate(probes)}
-    ctx.depth_mm = np.full(N, 0.2)
-    ctl._begin_refinement(ctx)
-    target = ctx.refinement_target_mm
-    assert target is not None
+    target = _refinement_from(cfg, [0.05, 0.3, 0.3, 0.3])
     seg0 = segment_of(N, probes, closed=True) == 0
     inner = seg0 & np.roll(seg0, 1) & np.roll(seg0, -1)
     outer = ~seg0 & np.roll(~seg0, 1) & np.roll(~seg0, -1)
     assert inner.sum() >= 10 and outer.sum() >= 30
     np.testing.assert_allclose(target[inner], 0.215, atol=1e-12)
     np.testing.assert_allclose(target[outer], 0.21, atol=1e-12)
-    off = StateAdaptive(dataclasses.replace(cfg, intact_step_mm=0.0))
-    ctx_off = off.start(_plan())
-    ctx_off.gamma_by_index, ctx_off.depth_mm = dict(ctx.gamma_by_index), np.full(N, 0.2)
-    off._begin_refinement(ctx_off)
-    assert ctx_off.refinement_target_mm is not None
-    np.testing.assert_allclose(ctx_off.refinement_target_mm, 0.21, atol=1e-12)
+    off = _refinement_from(dataclasses.replace(cfg, intact_step_mm=0.0), [0.05, 0.3, 0.3, 0.3])
+    np.testing.assert_allclose(off, 0.21, atol=1e-12)
 
 
 def test_an_intact_step_below_delta_d_r_is_refused() -> None:

@@ -251,6 +251,32 @@ def cast_outline(
     return surface.cast(plane.lift(ab), plane.normal, max_gap_mm=max(2.0, size)), corners
 
 
+def ball_depths(surface: Surface, hit: Hit, radius_mm: float, rings: int = 6) -> FloatArray:
+    """Per contour point: how deep below it a ball of ``radius_mm`` centred on its normal
+    goes before it meets the inner surface (S offset by the thickness) anywhere under it.
+    Where the thickness varies across the groove this is less than the thickness at the
+    point: the ball's flank reaches the thinner side first."""
+    n = len(hit.points)
+    radii = np.linspace(0.0, 0.95 * radius_mm, rings)
+    angles = np.linspace(0.0, 2.0 * np.pi, 4 * rings, endpoint=False)
+    ring = np.array([[r * np.cos(a), r * np.sin(a)] for r in radii for a in angles])
+    best = np.array(hit.thickness_mm, dtype=np.float64)
+    for i in range(n):
+        p, nrm = hit.points[i], hit.normals[i]
+        u = np.cross(nrm, [1.0, 0.0, 0.0] if abs(nrm[0]) < 0.9 else [0.0, 1.0, 0.0])
+        u /= np.linalg.norm(u)
+        v = np.cross(nrm, u)
+        near = surface.closest(p + ring[:, :1] * u + ring[:, 1:] * v)
+        inner = near.points - near.thickness_mm[:, None] * near.normals - p
+        down = -(inner @ nrm)  # depth of each inner point below the tangent plane at p
+        side = np.linalg.norm(inner + down[:, None] * nrm, axis=1)
+        ok = side < radius_mm
+        sag = radius_mm - np.sqrt(radius_mm**2 - side[ok] ** 2)
+        if ok.any():
+            best[i] = min(best[i], float(np.min(down[ok] + sag)))
+    return best
+
+
 def to_constraint(
     hit: Hit,
     regions: Mapping[str, Sequence[int]],

@@ -81,6 +81,11 @@ class MouseCranialWindowConfig:
     ml_mm: float | None = None  # from the midline, 0.0-5.0; None: 2.5, or 0.0 for cross-suture
     hemisphere: Literal["left", "right"] = "right"
     points: int = contour.N_POINTS
+    # Our extension: D_P as the depth at which the paper's ball burr (r_d 0.5 mm) meets the
+    # prior's inner surface anywhere under it, not the thickness under its centre (0: off).
+    # Behind Lambda the skull thins by ~0.25 mm within 0.5 mm across the groove: on
+    # development scan C57BL6_J_ the flank cut the dura while 0.28 mm lay under the centre.
+    footprint_radius_mm: float = 0.0
 
     def __post_init__(self) -> None:
         if self.shape not in SHAPES:
@@ -94,6 +99,7 @@ class MouseCranialWindowConfig:
         _in_range("ap_mm", self.ap_mm, -6.0, 3.0)
         _in_range("ml_mm", self.ml, 0.0, 5.0)
         _in_range("points", self.points, 16, 2000)
+        _in_range("footprint_radius_mm", self.footprint_radius_mm, 0.0, 2.0)
         if self.width_mm >= self.length_mm:
             raise ValueError(
                 f"obround width_mm ({self.width_mm}) must be below length_mm ({self.length_mm})"
@@ -200,6 +206,8 @@ class MouseCranialWindow(Task):
             regions["suture"] = sorted(i for run in runs for i in run)
             regions.update({f"suture_{k}": run for k, run in enumerate(runs)})
         thickness: FloatArray = np.array(hit.thickness_mm)
+        if self.config.footprint_radius_mm > 0.0:
+            thickness = contour.ball_depths(surface, hit, self.config.footprint_radius_mm)
         if self.config.shape == "cross_suture_circle" and runs:
             over = within(hit.points, is_suture, SUTURE_REACH_MM)
             regions["over_suture"] = np.flatnonzero(over).tolist()

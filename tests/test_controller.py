@@ -996,6 +996,22 @@ def test_segments_that_read_full_support_refine_in_the_intact_step() -> None:
     np.testing.assert_allclose(off, 0.21, atol=1e-12)
 
 
+def test_the_intact_step_stops_at_the_priors_thickness_less_its_spread() -> None:
+    # Unit: the path point. D_P 0.3 mm; from 0.2 mm the 15 um step stays above D_P (1 - cv)
+    # at cv 0.1 (0.27 mm) and goes past it at cv 0.3 (0.21): Delta d_r there.
+    cfg = StateAdaptiveConfig(
+        n_probes=4,
+        refine_step_mm=0.01,
+        intact_step_mm=0.015,
+        intact_within_prior=True,
+        hanning_points=3,
+    )
+    within = _refinement_from(cfg, [0.05] * 4)
+    np.testing.assert_allclose(within, 0.215, atol=1e-12)
+    past = _refinement_from(dataclasses.replace(cfg, thickness_cv=0.3), [0.05] * 4)
+    np.testing.assert_allclose(past, 0.21, atol=1e-12)
+
+
 def test_an_intact_step_below_delta_d_r_is_refused() -> None:
     with pytest.raises(ValueError, match="intact_step_mm"):
         StateAdaptiveConfig(refine_step_mm=0.01, intact_step_mm=0.005)

@@ -9,6 +9,7 @@ skull used until (and beside) the real atlas prior. Distances to S use Open3D's
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -566,3 +567,43 @@ def _atlas(registry: Registry) -> Anatomy:
     if not _ATLAS:
         _ATLAS.append(registry.get(PriorSource, "mouse_atlas").load())
     return _ATLAS[0]
+
+
+def _flat_plate(thickness: Callable[[np.ndarray], np.ndarray]) -> Anatomy:
+    """z = 0 over [-2, 2]^2 mm, normals +z, D = ``thickness(x)``."""
+    g = np.arange(-2.0, 2.0 + 1e-9, 0.02)
+    gx, gy = np.meshgrid(g, g, indexing="xy")
+    xy = np.column_stack([gx.ravel(), gy.ravel()])
+    verts = np.column_stack([xy, np.zeros(len(xy))])
+    nx = len(g)
+    i, j = np.meshgrid(np.arange(nx - 1), np.arange(nx - 1), indexing="xy")
+    a = (j * nx + i).ravel()
+    faces = np.vstack(
+        [np.column_stack([a, a + 1, a + nx + 1]), np.column_stack([a, a + nx + 1, a + nx])]
+    )
+    normals = np.tile([0.0, 0.0, 1.0], (len(verts), 1))
+    marks = np.array([[0.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+    return Anatomy(
+        name="plate",
+        surface=TriangleMesh(Points(Pri, verts), faces, Directions(Pri, normals)),
+        thickness_mm=thickness(xy[:, 0]),
+        labels=np.zeros(len(verts), dtype=np.int64),
+        scheme=MOUSE_SCHEME,
+        landmarks=Landmarks((BREGMA, LAMBDA), Points(Pri, marks)),
+    )
+
+
+def test_a_ball_meets_the_inner_surface_first_on_its_thinner_side() -> None:
+    # Unit: the contour point. Uniform D: the ball's first contact is under its centre.
+    # D = 0.3 - 0.2 x: min over x of D(x) + r - sqrt(r^2 - x^2) is 0.2901 mm at x = 0.098
+    # (r = 0.5), below the 0.3 under the centre; the sampled rings find it within 1 um.
+    pts = np.array([[0.0, 0.0, 0.0], [0.5, 0.3, 0.0]])
+    for d_of_x, expect in (
+        (lambda x: np.full_like(x, 0.25), [0.25, 0.25]),
+        (lambda x: 0.3 - 0.2 * x, [0.2901, 0.2901 - 0.1]),
+    ):
+        surface = contour.Surface(_flat_plate(d_of_x))
+        hit = surface.closest(pts)
+        got = contour.ball_depths(surface, hit, 0.5)
+        np.testing.assert_allclose(got, expect, atol=1e-3)
+        assert np.all(got <= hit.thickness_mm + 1e-12)

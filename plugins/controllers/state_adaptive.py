@@ -237,6 +237,11 @@ class StateAdaptiveConfig:
     # twenty-first round).
     intact_step_mm: Annotated[float, Ge(0.0), Le(0.05)] = 0.0
     intact_gamma: Annotated[float, Ge(0.0), Le(1.0)] = 0.1
+    # With it: the intact step only where it stays above the prior's thickness less its
+    # spread, D_P (1 - thickness_cv). Gamma_i sees its segment's support, not the thinnest
+    # point in it: development mouse 5000's cross-suture circle read Gamma_i 0 with 4 um
+    # left under point 130, and the 15 um step cut 15 um past it (docs/method.md).
+    intact_within_prior: bool = False
     # Our extension: when every location is penetrated but U_k >= U_term, probe every
     # location once more (penetrated ones too, once a run) before stopping for the operator.
     # Their retained Gamma_i date from when each first crossed Gamma_th, while the rest was
@@ -837,6 +842,10 @@ class StateAdaptive(MillingController):
         step: FloatArray | float = c.refine_step_mm
         if c.intact_step_mm > 0.0:
             intact = self._gamma_by_point(ctx) < c.intact_gamma
+            if c.intact_within_prior:
+                offset = ctx.surface_offset_mm if ctx.surface_offset_mm is not None else 0.0
+                deepest = np.maximum(ctx.depth_mm, ctx.depth_mm - offset) + c.intact_step_mm
+                intact &= deepest <= ctx.plan.thickness.depths_mm * (1.0 - c.thickness_cv)
             step = np.where(intact, c.intact_step_mm, c.refine_step_mm)
         if ctx.through_points is None or not ctx.through_points.any():
             return step

@@ -6,15 +6,17 @@ controller loop <-> rig, every stage reporting to the recorder.
 
 from __future__ import annotations
 
+import os
+import pickle
 import signal
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from datetime import UTC, datetime
 from types import FrameType
-from typing import Any
+from typing import Any, NoReturn
 
 from tqdm import tqdm
 
@@ -86,6 +88,10 @@ class _Clock:
         self.stage, self._sub, self._mark = stage, sub, (wall, cpu)
         self._bar.set_description_str(f"{stage} {sub}".strip(), refresh=False)
         self._bar.set_postfix_str(status)
+
+    def skip(self, wall_s: float) -> None:
+        """Charge ``wall_s`` of the time since the last mark to no stage."""
+        self._mark = (self._mark[0] + wall_s, self._mark[1])
 
     def close(self) -> None:
         self._bar.close()
@@ -165,6 +171,21 @@ def build(registry: Registry, config: RunConfig) -> Components:
     return Components(task=task, **built)  # type: ignore[arg-type]
 
 
+def with_control_of(registry: Registry, c: Components, config: RunConfig) -> Components:
+    """``c`` with ``config``'s own perceiver, controller and recorder (``CONTROL_ROLES``)."""
+    chosen = config.components
+    return replace(
+        c,
+        perceiver=registry.get(
+            BoundaryPerceiver, chosen["perceiver"].name, chosen["perceiver"].config
+        ),
+        controller=registry.get(
+            MillingController, chosen["controller"].name, chosen["controller"].config
+        ),
+        recorder=registry.get(Recorder, chosen["recorder"].name, chosen["recorder"].config),
+    )
+
+
 @dataclass(frozen=True)
 class RunReport:
     """What a run did. ``fault`` is set when it ended in the safe stop instead of S_term."""
@@ -214,10 +235,84 @@ def run_procedure(
     record why (signals are deferred while the safe stop runs). ``progress``: the stage,
     the controller's state and the simulated time on stderr, where that is a terminal."""
     with _stop_signals() as signals:
-        return _run(c, seed, max_steps, signals, progress)
+        return _run(c, seed, max_steps, signals, progress)[0]
 
 
-def _run(c: Components, seed: int, max_steps: int, signals: _Signals, progress: bool) -> RunReport:
+CONTROL_ROLES = ("perceiver", "controller", "recorder")
+"""The roles in which runs that share a specimen's stages before control may differ."""
+
+
+def run_procedures(
+    variants: Sequence[Components], seed: int, max_steps: int = 100_000
+) -> list[RunReport]:
+    """One procedure per variant on one specimen, every stage before control run once, by
+    the first variant's components and recorded by its recorder; the variants differ only
+    in ``CONTROL_ROLES``. Each further variant's control runs from that state in a forked
+    copy of this process (POSIX), one after another, then the first's here; so the control
+    stage must not render (a GL context does not survive a fork). Each report reads as if
+    its variant had run alone: the shared stages are charged to every one, the waiting for
+    the others to none. Without ``os.fork`` the variants run one by one."""
+    if len(variants) < 2 or not hasattr(os, "fork"):
+        return [run_procedure(v, seed, max_steps) for v in variants]
+    if not isinstance(variants[0].backend, Evaluator):
+        raise ConfigError("only a simulated backend can share its stages: a real rig is not forked")
+    parent = os.getpid()
+    try:
+        with _stop_signals() as signals:
+            return _run(variants[0], seed, max_steps, signals, False, variants[1:])
+    finally:
+        if os.getpid() != parent:  # a forked variant never returns into its caller
+            os._exit(1)
+
+
+def _fork() -> tuple[int, int]:
+    """(0, the pipe to write to) in the child; (its pid, the pipe to read) in the parent."""
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:
+        os.close(r)
+        return 0, w
+    os.close(w)
+    return pid, r
+
+
+def _collect(pid: int, fd: int) -> RunReport:
+    """The report a forked variant sends, once it has exited; a stop signal is passed on."""
+    chunks: list[bytes] = []
+    try:
+        while chunk := os.read(fd, 1 << 16):
+            chunks.append(chunk)
+    except Interrupted as exc:
+        os.kill(pid, exc.signum)
+        raise
+    finally:
+        os.close(fd)
+        os.waitpid(pid, 0)
+    if not chunks:
+        raise BiomillError("a forked variant's run ended without its report")
+    report: RunReport = pickle.loads(b"".join(chunks))
+    return report
+
+
+def _send(fd: int, report: RunReport) -> NoReturn:
+    try:
+        view = memoryview(pickle.dumps(report))
+        while view:
+            view = view[os.write(fd, view) :]
+    finally:
+        os._exit(0)
+
+
+def _run(
+    c: Components,
+    seed: int,
+    max_steps: int,
+    signals: _Signals,
+    progress: bool,
+    others: Sequence[Components] = (),
+) -> list[RunReport]:
+    """The procedure with ``c``; then, with ``others``, theirs (``run_procedures``): the
+    reports in that order."""
     rec = c.recorder
     wall0 = time.perf_counter()
     rig: Rig | None = None
@@ -228,6 +323,8 @@ def _run(c: Components, seed: int, max_steps: int, signals: _Signals, progress: 
     plan: MillingPlan | None = None
     fault: str | None = None
     clock = _Clock(progress)
+    child: int | None = None  # in a forked variant: the pipe its report goes to
+    forked: list[RunReport] = []
     try:
         rec.properties({"seed": seed, "version": __version__, "started": _now_iso()})
         rig = c.backend.connect(c.task.specimen, seed)
@@ -278,6 +375,22 @@ def _run(c: Components, seed: int, max_steps: int, signals: _Signals, progress: 
         plan = replace(plan, geometric_error_mm=geometric_error_mm(reg, cal))
         recording.plan(rec, plan)
 
+        waited = 0.0
+        for other in others:
+            t0 = time.perf_counter()
+            pid, fd = _fork()
+            if pid == 0:  # this variant's control, from the state shared so far
+                child = fd
+                c = replace(c, **{role: getattr(other, role) for role in CONTROL_ROLES})
+                rec = c.recorder
+                rec.properties({"seed": seed, "version": __version__, "started": _now_iso()})
+                log = recording.RunLog(rig, rec)
+                break
+            forked.append(_collect(pid, fd))
+            waited += time.perf_counter() - t0
+        wall0 += waited
+        clock.skip(waited)
+
         clock.enter("control")
         ctx = c.controller.start(plan)
         while not ctx.state.terminal and ctx.k < max_steps:
@@ -307,12 +420,12 @@ def _run(c: Components, seed: int, max_steps: int, signals: _Signals, progress: 
         signals.deferring = True
         clock.enter("safe_stop")
         sim_s, evaluation, safe_state = _safe_stop(
-            rig, rec, fault, c.backend, plan, log, ctx, wall0
+            rig, rec, fault, c.backend, plan, log, ctx, wall0, close_rig=child is None
         )
         clock.enter("done")
         clock.close()
     states = tuple(ctx.states) if ctx is not None else ()
-    return RunReport(
+    report = RunReport(
         states=states,
         refinement_iterations=ctx.refinement_iterations if ctx is not None else 0,
         registration=reg,
@@ -326,6 +439,9 @@ def _run(c: Components, seed: int, max_steps: int, signals: _Signals, progress: 
         safe_state=safe_state,
         stage_times=clock.times(),
     )
+    if child is not None:
+        _send(child, report)
+    return [report, *forked]
 
 
 def check_frames(pair: StereoPair) -> None:
@@ -358,9 +474,11 @@ def _safe_stop(
     log: recording.RunLog | None = None,
     ctx: ControlContext | None = None,
     wall0: float | None = None,
+    close_rig: bool = True,
 ) -> tuple[float, dict[str, Any] | None, dict[str, Any] | None]:
     """Spindle off, tool retracted, outcome evaluated (simulations), recording flushed: each
-    step tried even if one fails."""
+    step tried even if one fails. ``close_rig`` false: a forked variant's copy of the rig,
+    whose GL context and devices are the parent's."""
     sim_s = 0.0
     evaluation: dict[str, Any] | None = None
     problems: list[str] = []
@@ -426,6 +544,6 @@ def _safe_stop(
         try:
             rec.close()
         finally:
-            if rig is not None:
+            if rig is not None and close_rig:
                 rig.close()
     return sim_s, evaluation, safe_state

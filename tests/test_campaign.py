@@ -6,6 +6,7 @@ The unit of sampling is the trial; these use a cheap seeded stand-in for a proce
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -43,6 +44,15 @@ def fake_trial(registry: Registry, overrides: Sequence[str], seed: int) -> Trial
     return Trial(
         seed, outcome, int(rng.integers(0, 9)), float(rng.random()), 0.0, None, ("S_open",)
     )
+
+
+def fake_shared(registry: Registry, variants: Sequence[Sequence[str]], seed: int) -> list[Trial]:
+    """Stands in for ``run_shared``: each variant's ``fake_trial``, the group marked by a
+    fault naming its size (a module-level function, so that workers can import it)."""
+    return [
+        dataclasses.replace(fake_trial(registry, o, seed), fault=f"shared by {len(variants)}")
+        for o in variants
+    ]
 
 
 def _jobs(n: int, *extra: str) -> list[Job]:
@@ -154,3 +164,30 @@ def test_an_unreachable_ray_cluster_fails_fast_with_a_clear_message() -> None:
     pytest.importorskip("ray")
     with pytest.raises(UsageError, match="cannot reach the Ray cluster"):
         run_campaign(EMPTY, "fake", CampaignOptions(ray="127.0.0.1:1"), _jobs(1), fake_trial)
+
+
+def test_jobs_that_share_a_specimen_run_together_and_alone_with_recordings(
+    tmp_path: Path,
+) -> None:
+    # Unit: the trial. Two variants per seed share; a job with no share tag runs alone.
+    jobs = [Job(f"{v}/{s}", (f"v={v}",), s, share=f"egg/{s}") for s in range(3) for v in "ab"]
+    jobs.append(Job("lone/9", ("v=c",), 9))
+    for workers in (1, 2):
+        out = run_campaign(
+            EMPTY, "fake", CampaignOptions(workers=workers), jobs, fake_trial, fake_shared
+        )
+        assert list(out) == [j.key for j in jobs]
+        assert {k: t.fault for k, t in out.items()} == {
+            **{j.key: "shared by 2" for j in jobs[:-1]},
+            "lone/9": None,
+        }
+        assert [t.seed for t in out.values()] == [j.seed for j in jobs]
+    recorded = run_campaign(
+        EMPTY,
+        "fake",
+        CampaignOptions(workers=1, record_dir=str(tmp_path / "rec")),
+        jobs,
+        fake_trial,
+        fake_shared,
+    )
+    assert all(t.fault is None for t in recorded.values())  # each recording whole: alone

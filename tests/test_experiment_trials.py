@@ -29,6 +29,7 @@ class Recorder:
 
     def __init__(self, damage_seeds: Sequence[int] = ()) -> None:
         self.calls: list[tuple[tuple[str, ...], int]] = []
+        self.groups: list[list[tuple[str, ...]]] = []
         self.damage = set(damage_seeds)
 
     def __call__(self, registry: Registry, overrides: Sequence[str], seed: int) -> Trial:
@@ -36,12 +37,20 @@ class Recorder:
         outcome = "membrane_damage" if seed in self.damage else "success"
         return Trial(seed, outcome, 2, 10.0, 1.0, None, ("S_open", "S_term"))
 
+    def shared(
+        self, registry: Registry, variants: Sequence[Sequence[str]], seed: int
+    ) -> list[Trial]:
+        """Stands in for ``run_shared``: each variant as a call, the group remembered."""
+        self.groups.append([tuple(o) for o in variants])
+        return [self(registry, o, seed) for o in variants]
+
 
 def test_window_runs_every_controller_on_the_same_specimens(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     rec = Recorder(damage_seeds=[1])
     monkeypatch.setattr(trials, "run_trial", rec)
+    monkeypatch.setattr(trials, "run_shared", rec.shared)
     cfg = window.WindowConfig(trials=3, shape_trials=2, workers=1)
     out: dict[str, Any] = dict(window.Window(cfg).run(Registry.load()))
     assert set(out["controllers"]) == {"open_loop", "state_adaptive"}
@@ -57,6 +66,12 @@ def test_window_runs_every_controller_on_the_same_specimens(
         for name in cfg.controller
     }
     assert seeds["open_loop"] == seeds["state_adaptive"] == [0, 1, 2]
+    # each egg's two controllers share its stages before control; the shapes run alone
+    assert len(rec.groups) == 3
+    for group in rec.groups:
+        assert sorted(o[-1] for o in group) == [
+            f"controller.name={n}" for n in sorted(cfg.controller)
+        ]
     assert set(out["shapes"]) == {"square", "triangle"}
     assert all(set(s) >= RATE_KEYS for s in out["shapes"].values())
     assert "3 " in window.Window(cfg).report(out)

@@ -1,16 +1,21 @@
 from __future__ import annotations
 
 import dataclasses
+import os
 from typing import Any
 
 import numpy as np
 import pytest
 
+from biomill_core.component import ComponentSpec
 from biomill_core.config import apply_overrides, resolve
 from biomill_core.context import MillingState
+from biomill_core.errors import ConfigError
+from biomill_core.hookspecs import hookimpl
+from biomill_core.interfaces import Backend, Evaluator, Recorder, Rig
 from biomill_core.registry import Registry
-from biomill_core.runloop import RunReport, build, run_procedure
-from biomill_core.values import CalibrationResult, RegistrationResult
+from biomill_core.runloop import RunReport, build, run_procedure, run_procedures, with_control_of
+from biomill_core.values import CalibrationResult, MillingPlan, RegistrationResult
 from biomill_plugins.controllers.state_adaptive import StateAdaptiveConfig, uncertainty
 
 import doubles
@@ -213,3 +218,56 @@ def test_the_plan_carries_the_registration_and_calibration_error_for_sigma_g(
     assert ("scalar", "plan/geometric_error_mm") in ListRecorder.log
     sigma_g = uncertainty(StateAdaptiveConfig(), report.plan, np.zeros(1), None).sigma_g
     assert sigma_g == pytest.approx(0.05 / StateAdaptiveConfig().e_g_ref_mm)
+
+
+class _JudgedBackend(doubles.FakeBackend, Evaluator):
+    """The scripted rig, judged by the moves this process has seen since it connected: a
+    stand-in for a simulation's truth, which a forked variant carries with it."""
+
+    def evaluate(self, rig: Rig, plan: MillingPlan | None) -> dict[str, Any]:
+        start = max(i for i, e in enumerate(EVENTS) if e.startswith("connect"))
+        moves = [e for e in EVENTS[start:] if e.startswith("follow")]
+        return {"outcome": "success", "moves": len(moves), "pid": os.getpid()}
+
+    def record_truth(self, rig: Rig, recorder: Recorder) -> None:
+        pass
+
+
+class _Judged:
+    @hookimpl
+    def biomill_components(self) -> list[ComponentSpec[Any, Any]]:
+        return [ComponentSpec(Backend, "judged", _JudgedBackend, doubles.NoConfig, "Judged.")]
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="shared stages need os.fork")
+def test_variants_sharing_their_stages_match_their_runs_alone() -> None:
+    # Unit: the run. Two controllers on one specimen: the stages before control once, then
+    # each control from the same state; each report as its run alone, but for the times.
+    reg = Registry.load([DoublesPlugin(), _Judged()], entry_points=False)
+    sets = [["backend.name=judged", "recorder.name=list", f"controller.steps={n}"] for n in (2, 5)]
+    cfgs = [resolve(reg, apply_overrides({"task": "square"}, s)) for s in sets]
+    alone = []
+    for cfg in cfgs:
+        EVENTS.clear()
+        alone.append(run_procedure(build(reg, cfg), cfg.seed))
+    EVENTS.clear()
+    first = build(reg, cfgs[0])
+    shared = run_procedures([first, with_control_of(reg, first, cfgs[1])], cfgs[0].seed)
+    assert [e for e in EVENTS if e.startswith("connect")] == ["connect egg 0"]
+    assert EVENTS.count("close") == 1  # the rig closes here, not in the forked variant
+    assert shared[0].evaluation is not None and shared[1].evaluation is not None
+    assert shared[1].evaluation["pid"] != os.getpid() == shared[0].evaluation["pid"]
+    for a, b in zip(alone, shared, strict=True):
+        assert a.evaluation is not None and b.evaluation is not None
+        assert b.evaluation["moves"] == a.evaluation["moves"]
+        assert (b.states, b.fault, b.sim_seconds) == (a.states, a.fault, a.sim_seconds)
+        assert b.refinement_iterations == a.refinement_iterations
+        assert [t.stage for t in b.stage_times] == [t.stage for t in a.stage_times]
+    assert shared[0].evaluation["moves"] < shared[1].evaluation["moves"]
+
+
+def test_a_rig_without_an_evaluator_is_never_forked() -> None:
+    reg = Registry.load([DoublesPlugin(), _Judged()], entry_points=False)
+    real = resolve(reg, apply_overrides({"task": "square"}, ["recorder.name=list"]))
+    with pytest.raises(ConfigError, match="simulated backend"):
+        run_procedures([build(reg, real), build(reg, real)], real.seed)

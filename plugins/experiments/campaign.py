@@ -32,6 +32,8 @@ from biomill_plugins.experiments.trials import Trial
 
 Runner = Callable[[Registry, Sequence[str], int], Trial]
 """Runs one trial: a module-level function, so that workers and Ray can import it."""
+SharedRunner = Callable[[Registry, Sequence[Sequence[str]], int], list[Trial]]
+"""Runs the trials of one specimen that share their stages before control, in order."""
 
 RESULTS = "trials.jsonl"
 RESULT = "result.json"
@@ -72,6 +74,9 @@ class Job:
     key: str
     overrides: tuple[str, ...]
     seed: int
+    share: str = ""
+    """Jobs with the same ``share`` and seed run in one process, their stages before control
+    once (``trials.run_shared``); they differ only in ``runloop.CONTROL_ROLES``."""
 
 
 def run_campaign(
@@ -80,13 +85,18 @@ def run_campaign(
     options: CampaignOptions,
     jobs: Sequence[Job],
     runner: Runner | None = None,
+    shared: SharedRunner | None = None,
 ) -> dict[str, Trial]:
     """Every job's trial by key, in ``jobs`` order; done ones read back under ``resume``.
-    ``runner`` defaults to :func:`trials.run_trial`, the whole procedure."""
+    ``runner`` defaults to :func:`trials.run_trial`, the whole procedure, and ``shared``
+    then to :func:`trials.run_shared`; without ``shared`` (or with ``record_dir``: each
+    recording keeps its whole run) every job runs alone."""
     if runner is None:  # every trial's config is checked before the first one runs
         for overrides in dict.fromkeys(j.overrides for j in jobs):
             resolve(registry, apply_overrides({}, overrides))
-        runner = trials.run_trial
+        runner, shared = trials.run_trial, trials.run_shared
+    if options.record_dir:
+        shared = None
     keys = [j.key for j in jobs]
     if len(set(keys)) != len(keys):
         raise ValueError("campaign jobs need unique keys")
@@ -98,7 +108,7 @@ def run_campaign(
     by_key = {j.key: j for j in todo}
     run = [recorded(j, Path(options.record_dir)) for j in todo] if options.record_dir else todo
     for job, trial in tqdm(
-        _execute(registry, options, run, runner),
+        _execute(registry, options, bundles(run, shared is not None), runner, shared),
         total=len(todo),
         desc=name,
         unit="trial",
@@ -108,6 +118,16 @@ def run_campaign(
         if store:  # as configured: where it was recorded is not what it measured
             store.append(by_key[job.key], trial)
     return {k: done[k] for k in keys}
+
+
+def bundles(jobs: Sequence[Job], share: bool) -> list[tuple[Job, ...]]:
+    """``jobs`` grouped by (``share``, seed) where ``share`` is set and asked for, in order
+    of each group's first job; every other job alone."""
+    groups: dict[object, list[Job]] = {}
+    for i, job in enumerate(jobs):
+        key = (job.share, job.seed) if share and job.share else i
+        groups.setdefault(key, []).append(job)
+    return [tuple(g) for g in groups.values()]
 
 
 def recorded(job: Job, directory: Path) -> Job:
@@ -133,26 +153,30 @@ def write_result(options: CampaignOptions, result: Mapping[str, Any]) -> None:
 
 
 def _execute(
-    registry: Registry, options: CampaignOptions, jobs: Sequence[Job], runner: Runner
+    registry: Registry,
+    options: CampaignOptions,
+    jobs: Sequence[tuple[Job, ...]],
+    runner: Runner,
+    shared: SharedRunner | None,
 ) -> Iterator[tuple[Job, Trial]]:
     if not jobs:
         return
     if options.ray:
-        yield from _on_ray(options.ray, jobs, runner)
+        yield from _on_ray(options.ray, jobs, runner, shared)
         return
     workers = min(options.workers or os.cpu_count() or 1, len(jobs))
     if workers == 1:  # in-process: the caller's registry, in-process plugins included
-        for job in jobs:
-            yield job, _attempt(runner, registry, job)
+        for bundle in jobs:
+            yield from zip(bundle, _attempt(runner, shared, registry, bundle), strict=True)
         return
     threads = max(1, (os.cpu_count() or 1) // workers)
     # spawn, not fork: the parent may hold torch's and MuJoCo's threads and GL contexts
     with ProcessPoolExecutor(
         workers, mp_context=get_context("spawn"), initializer=_init_worker, initargs=(threads,)
     ) as pool:
-        futures = {pool.submit(_run_job, runner, job): job for job in jobs}
+        futures = {pool.submit(_run_job, runner, shared, b): b for b in jobs}
         for fut in as_completed(futures):
-            yield futures[fut], fut.result()
+            yield from zip(futures[fut], fut.result(), strict=True)
 
 
 _WORKER_REGISTRY: Registry | None = None
@@ -164,25 +188,34 @@ def _init_worker(threads: int) -> None:
     torch.set_num_threads(threads)  # the workers share the cores, not each take them all
 
 
-def _run_job(runner: Runner, job: Job) -> Trial:
+def _run_job(runner: Runner, shared: SharedRunner | None, bundle: tuple[Job, ...]) -> list[Trial]:
     """A worker's entry: its registry is the installed plugins' (entry points)."""
     global _WORKER_REGISTRY
     if _WORKER_REGISTRY is None:
         _WORKER_REGISTRY = Registry.load()
-    return _attempt(runner, _WORKER_REGISTRY, job)
+    return _attempt(runner, shared, _WORKER_REGISTRY, bundle)
 
 
-def _attempt(runner: Runner, registry: Registry, job: Job) -> Trial:
+def _attempt(
+    runner: Runner, shared: SharedRunner | None, registry: Registry, bundle: tuple[Job, ...]
+) -> list[Trial]:
+    seed = bundle[0].seed
     try:
-        return runner(registry, job.overrides, job.seed)
+        if len(bundle) > 1 and shared is not None:
+            return shared(registry, [j.overrides for j in bundle], seed)
+        return [runner(registry, job.overrides, job.seed) for job in bundle]
     except Exception as exc:  # one failed trial must not end the campaign: it is recorded
         where = traceback.extract_tb(exc.__traceback__)[-1]
-        return Trial.failed(
-            job.seed, f"{type(exc).__name__}: {exc} ({Path(where.filename).name}:{where.lineno})"
-        )
+        error = f"{type(exc).__name__}: {exc} ({Path(where.filename).name}:{where.lineno})"
+        return [Trial.failed(job.seed, error) for job in bundle]
 
 
-def _on_ray(address: str, jobs: Sequence[Job], runner: Runner) -> Iterator[tuple[Job, Trial]]:
+def _on_ray(
+    address: str,
+    jobs: Sequence[tuple[Job, ...]],
+    runner: Runner,
+    shared: SharedRunner | None,
+) -> Iterator[tuple[Job, Trial]]:
     try:
         import ray
     except ImportError:
@@ -194,11 +227,11 @@ def _on_ray(address: str, jobs: Sequence[Job], runner: Runner) -> Iterator[tuple
         except (ConnectionError, RuntimeError, ValueError) as exc:
             raise UsageError(f"cannot reach the Ray cluster at {address!r}: {exc}") from None
     remote = ray.remote(_run_job)
-    pending = {remote.remote(runner, job): job for job in jobs}
+    pending = {remote.remote(runner, shared, b): b for b in jobs}
     while pending:
         ready, _ = ray.wait(list(pending), num_returns=1)
-        job = pending.pop(ready[0])
-        yield job, ray.get(ready[0])
+        bundle = pending.pop(ready[0])
+        yield from zip(bundle, ray.get(ready[0]), strict=True)
 
 
 def _reachable(address: str, timeout_s: float = 5.0) -> None:

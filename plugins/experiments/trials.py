@@ -15,7 +15,14 @@ import numpy as np
 from biomill_core import recording
 from biomill_core.config import RunConfig, apply_overrides, resolve
 from biomill_core.registry import Registry
-from biomill_core.runloop import RunReport, build, run_procedure
+from biomill_core.runloop import (
+    CONTROL_ROLES,
+    RunReport,
+    build,
+    run_procedure,
+    run_procedures,
+    with_control_of,
+)
 from biomill_plugins.experiments.stats import clopper_pearson
 
 OUTCOMES = ("success", "membrane_damage", "incomplete", "aborted", "error")
@@ -105,6 +112,29 @@ def run_report(
     if report.interrupted is not None:
         raise KeyboardInterrupt  # the run stopped safely; the campaign stops, unrecorded
     return cfg, report
+
+
+def run_shared(registry: Registry, variants: Sequence[Sequence[str]], seed: int) -> list[Trial]:
+    """Runs of one specimen that differ only in ``CONTROL_ROLES``, their stages before
+    control run once (``run_procedures``); the trials in ``variants`` order."""
+    cfgs = [resolve(registry, apply_overrides({}, [*o, f"seed={seed}"])) for o in variants]
+    first = cfgs[0]
+    shared = [r for r in first.components if r not in CONTROL_ROLES]
+    for cfg in cfgs[1:]:
+        differ = [r for r in shared if cfg.components.get(r) != first.components[r]]
+        if cfg.task != first.task or differ:
+            raise ValueError(
+                "runs that share their stages may differ only in "
+                f"{', '.join(CONTROL_ROLES)}; these differ in {', '.join(differ) or 'task'}"
+            )
+    built = build(registry, first)
+    variants_c = [built, *(with_control_of(registry, built, cfg) for cfg in cfgs[1:])]
+    for cfg, comp in zip(cfgs, variants_c, strict=True):
+        comp.recorder.properties(recording.describe(cfg))
+    reports = run_procedures(variants_c, first.seed)
+    if any(r.interrupted is not None for r in reports):
+        raise KeyboardInterrupt
+    return [trial_of(seed, r) for r in reports]
 
 
 def trial_of(seed: int, report: RunReport, evaluation: dict[str, Any] | None = None) -> Trial:

@@ -58,7 +58,12 @@ class Window(Experiment):
         circle = [*self._base(), "task.shape=circle", f"task.radius_mm={c.radius_mm}"]
         groups: dict[str, list[Job]] = {
             name: [
-                Job(f"{name}/{c.seed + i}", (*circle, f"controller.name={name}"), c.seed + i)
+                Job(
+                    f"{name}/{c.seed + i}",
+                    (*circle, f"controller.name={name}"),
+                    c.seed + i,
+                    share=f"circle/{c.seed + i}",  # one egg's stages before control, once
+                )
                 for i in range(c.trials)
             ]
             for name in c.controller

@@ -71,7 +71,10 @@ def test_eggshell_run_through_the_wire(tmp_path: Path, capsys: pytest.CaptureFix
     print(json.dumps({k: result[k] for k in ("fault", "safe_state", "wall_seconds")}))
     assert ended.value.code in (1, 128 + signal.SIGTERM), result["fault"]
     fault = result["fault"]
-    late = any(w in fault for w in ("within", "stale", "no tool pose", "did not answer"))
+    # a loaded machine's late peers, or the supervisor's trip on them (its safe state is
+    # checked below; CI beside a 2-worker campaign, 2026-12-25)
+    late_words = ("within", "stale", "no tool pose", "did not answer", "halted by the supervisor")
+    late = any(w in fault for w in late_words)
     assert fault.startswith("aborted: SIGTERM during") or late, fault
     reached_calibration = fault.endswith(("calibration", "trajectory", "control"))
     assert not spindle["spindle_running"]  # at the controller

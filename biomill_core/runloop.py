@@ -441,7 +441,8 @@ def _run(
     )
     if child is not None:
         _send(child, report)
-    return [report, *forked]
+    # a fault before a variant's fork ended its run too: the same report
+    return [report, *forked, *[report] * (len(others) - len(forked))]
 
 
 def check_frames(pair: StereoPair) -> None:

@@ -271,3 +271,19 @@ def test_a_rig_without_an_evaluator_is_never_forked() -> None:
     real = resolve(reg, apply_overrides({"task": "square"}, ["recorder.name=list"]))
     with pytest.raises(ConfigError, match="simulated backend"):
         run_procedures([build(reg, real), build(reg, real)], real.seed)
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="shared stages need os.fork")
+def test_a_fault_before_control_ends_every_variant(monkeypatch: pytest.MonkeyPatch) -> None:
+    def boom(self, image, scheme):  # type: ignore[no-untyped-def]
+        raise ValueError("segmenter weights missing")
+
+    monkeypatch.setattr(doubles.FakeSegmenter, "segment", boom)
+    reg = Registry.load([DoublesPlugin(), _Judged()], entry_points=False)
+    cfg = resolve(
+        reg, apply_overrides({"task": "square"}, ["backend.name=judged", "recorder.name=list"])
+    )
+    first = build(reg, cfg)
+    reports = run_procedures([first, with_control_of(reg, first, cfg)], cfg.seed)
+    assert [r.fault for r in reports] == ["segmentation: segmenter weights missing"] * 2
+    assert EVENTS.count("close") == 1

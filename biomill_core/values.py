@@ -164,6 +164,8 @@ class Anatomy:
     ``surface`` is S; ``thickness_mm`` (V,) is D sampled at S's vertices, the structure's
     thickness from the outer surface to the inner boundary along the inward normal;
     ``labels`` (V,) with ``scheme`` is L; ``landmarks`` are named points on S.
+    ``thickness_max_mm`` (V,), when given, is the largest thickness the prior has seen at each
+    vertex (a population's), >= D; D is then the smallest. None: D is the only figure.
     """
 
     name: str
@@ -172,12 +174,17 @@ class Anatomy:
     labels: IntArray
     scheme: LabelScheme
     landmarks: Landmarks[Pri]
+    thickness_max_mm: FloatArray | None = None
 
     def __post_init__(self) -> None:
         n = len(self.surface)
-        object.__setattr__(
-            self, "thickness_mm", frozen(self.thickness_mm, shape=(n,), what="thickness_mm")
-        )
+        d = frozen(self.thickness_mm, shape=(n,), what="thickness_mm")
+        object.__setattr__(self, "thickness_mm", d)
+        if self.thickness_max_mm is not None:
+            hi = frozen(self.thickness_max_mm, shape=(n,), what="thickness_max_mm")
+            if np.any(hi < d):
+                raise InputError("Anatomy.thickness_max_mm: below thickness_mm at some vertex")
+            object.__setattr__(self, "thickness_max_mm", hi)
         lab = frozen(self.labels, shape=(n,), dtype=np.int64, what="Anatomy.labels")
         if lab.size and (lab.min() < 0 or lab.max() >= len(self.scheme)):
             raise InputError("Anatomy.labels: values outside the label scheme")
@@ -232,16 +239,20 @@ class TaskConstraint:
     """T = {P, D_P}: the contour P on S in {Pri} and the prior thickness D_P along it.
 
     ``regions`` optionally names subsets of path indices that the task treats specially
-    (for example ``suture`` for the cross-suture cranial window).
+    (for example ``suture`` for the cross-suture cranial window). ``thickness_max`` is the
+    largest thickness the prior admits along P (``Anatomy.thickness_max_mm``), None: D_P.
     """
 
     contour: MillingPath[Pri]
     thickness: DepthProfile
     regions: Mapping[str, tuple[int, ...]] = field(default_factory=dict)
+    thickness_max: DepthProfile | None = None
 
     def __post_init__(self) -> None:
         if len(self.contour) != len(self.thickness):
             raise InputError("TaskConstraint: D_P needs one thickness per contour point")
+        if self.thickness_max is not None and len(self.thickness_max) != len(self.thickness):
+            raise InputError("TaskConstraint: thickness_max needs one value per contour point")
 
 
 @dataclass(frozen=True)
@@ -525,6 +536,7 @@ class MillingPlan:
     loop sets it from both stages' results (``geometric_error_mm``).
     ``regions`` are the task's named subsets of path indices (``TaskConstraint.regions``),
     carried so that a controller can treat them apart (the cross-suture procedure).
+    ``thickness_max`` is ``TaskConstraint.thickness_max``: what bounds a controller's depth.
 
     Depth convention: a depth d at path point i puts the burr's lowest point d below the
     surface along -n, i.e. the burr centre at p_surf + (r_d - d) n (see ``burr_centres``).
@@ -542,6 +554,7 @@ class MillingPlan:
     initial_margin_mm: float = 0.0
     geometric_error_mm: float = 0.0
     regions: Mapping[str, tuple[int, ...]] = field(default_factory=dict)
+    thickness_max: DepthProfile | None = None
 
     def __post_init__(self) -> None:
         n_path = len(self.surface_path)
@@ -564,6 +577,13 @@ class MillingPlan:
                 raise InputError("MillingPlan: tau_layer refers to a layer that does not exist")
             object.__setattr__(self, "tau_layer", layer)
             object.__setattr__(self, "layer_depths_mm", depths)
+        if self.thickness_max is not None and len(self.thickness_max) != n_path:
+            raise InputError("MillingPlan: thickness_max needs one value per path point")
+
+    @property
+    def thickness_bound(self) -> DepthProfile:
+        """The largest thickness the prior admits per point: ``thickness_max``, else D_P."""
+        return self.thickness if self.thickness_max is None else self.thickness_max
 
     def burr_centres(self, depth: DepthProfile) -> Points[R]:
         """Burr-centre positions that mill ``depth`` (one per path point) below the surface."""

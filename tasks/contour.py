@@ -136,6 +136,7 @@ class Hit:
     normals: FloatArray
     thickness_mm: FloatArray
     labels: IntArray
+    thickness_max_mm: FloatArray | None = None
 
 
 class Surface:
@@ -160,7 +161,9 @@ class Surface:
         nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
         thick = np.einsum("nk,nk->n", w, self.anatomy.thickness_mm[idx])
         labels = self.anatomy.labels[idx[np.arange(len(tri)), np.argmax(w, axis=1)]]
-        return Hit(pts, nrm, thick, labels)
+        top = self.anatomy.thickness_max_mm
+        thick_max = None if top is None else np.einsum("nk,nk->n", w, top[idx])
+        return Hit(pts, nrm, thick, labels, thick_max)
 
     def closest(self, xyz: FloatArray) -> Hit:
         """The closest points on S to ``xyz`` (N, 3)."""
@@ -281,13 +284,17 @@ def to_constraint(
     hit: Hit,
     regions: Mapping[str, Sequence[int]],
     thickness_mm: FloatArray | None = None,
+    thickness_max_mm: FloatArray | None = None,
 ) -> TaskConstraint:
-    """T = {P, D_P} from cast points; ``thickness_mm`` overrides the interpolated D_P."""
+    """T = {P, D_P} from cast points; ``thickness_mm`` overrides the interpolated D_P and
+    ``thickness_max_mm`` the interpolated largest thickness (``Hit.thickness_max_mm``)."""
     d = hit.thickness_mm if thickness_mm is None else thickness_mm
+    top = hit.thickness_max_mm if thickness_max_mm is None else thickness_max_mm
     return TaskConstraint(
         contour=MillingPath(Points(Pri, hit.points), Directions(Pri, hit.normals), closed=True),
         thickness=DepthProfile(d),
         regions={k: tuple(int(i) for i in v) for k, v in regions.items()},
+        thickness_max=None if top is None else DepthProfile(np.maximum(top, d)),
     )
 
 

@@ -206,14 +206,17 @@ class MouseCranialWindow(Task):
             regions["suture"] = sorted(i for run in runs for i in run)
             regions.update({f"suture_{k}": run for k, run in enumerate(runs)})
         thickness: FloatArray = np.array(hit.thickness_mm)
+        top = None if hit.thickness_max_mm is None else np.array(hit.thickness_max_mm)
         if self.config.footprint_radius_mm > 0.0:
             thickness = contour.ball_depths(surface, hit, self.config.footprint_radius_mm)
         if self.config.shape == "cross_suture_circle" and runs:
             over = within(hit.points, is_suture, SUTURE_REACH_MM)
             regions["over_suture"] = np.flatnonzero(over).tolist()
             for run in suture_runs(over):
-                thickness[run] = thickness[run].min()
-        return contour.to_constraint(hit, regions, thickness)
+                thickness[run] = thickness[run].min()  # the held run is milled as one
+                if top is not None:
+                    top[run] = top[run].max()
+        return contour.to_constraint(hit, regions, thickness, top)
 
 
 def within(points: FloatArray, mask: np.ndarray, reach_mm: float) -> np.ndarray:

@@ -383,8 +383,8 @@ def test_the_scans_plate_reads_the_label_maps_thickness_at_the_scans_resolution(
     high-pass ripple 2.1 um std; trilinear sampling read +47 um and 7.3 um)."""
     from scipy import ndimage
 
-    from biomill_hardware.specimens.mouse import plate_heights
     from biomill_plugins.datasets import maga2017 as data
+    from biomill_plugins.datasets.maga2017 import plate_heights
 
     lab = data.read_volume(
         SHARED / "templates" / "35_mic_23strain_mus_template_UCHAR-label.nii.gz", Specimen

@@ -38,7 +38,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from numpy.typing import NDArray
 from scipy import ndimage
 from scipy.interpolate import RectBivariateSpline
 
@@ -52,12 +51,10 @@ from biomill_hardware.material.params import draw_material
 from biomill_hardware.specimens.common import holder_pose, speckle_albedo, to_uint8
 from biomill_hardware.specimens.truth import Grid, SpecimenTruth
 from biomill_plugins.datasets.maga2017 import (
-    BONE_THRESHOLD,
     BREGMA,
     LAMBDA,
-    StereotaxicAxes,
-    Volume,
     list_targets,
+    plate_heights,
     read_landmarks,
     read_volume,
     stereotaxic_axes,
@@ -66,69 +63,10 @@ from biomill_plugins.priors.mouse_atlas import SCHEME, label_vertices
 
 CELL_MM = 0.02
 RAY_STEP_XY_MM = 0.05
-RAY_STEP_Z_MM = 0.02
-RAY_TOP_MM, RAY_BOTTOM_MM = 2.5, -3.5
 HALF_ML_MM = 5.0
 SITE_APML = (-2.0, 2.5)
 """The window site (AP, ML) mm from Bregma: the default cranial window of the task."""
 SUTURE_DARKEN = 0.62
-
-
-def _crossing(
-    prof: FloatArray, level: FloatArray, start: NDArray[np.int64], rising: bool
-) -> FloatArray:
-    """Per row, the first sample index >= start where ``prof`` crosses ``level``, as a
-    fractional index (linear interpolation); NaN where none."""
-    ns = prof.shape[1]
-    idx = np.arange(ns)[None, :]
-    hit = (prof >= level[:, None]) if rising else (prof < level[:, None])
-    hit &= idx >= np.maximum(start, 1)[:, None]
-    j = np.argmax(hit, axis=1)
-    found = hit[np.arange(len(j)), j]
-    rows = np.arange(len(j))
-    p0, p1 = prof[rows, j - 1], prof[rows, j]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        frac = np.clip(np.where(p1 != p0, (level - p0) / (p1 - p0), 0.5), 0.0, 1.0)
-    out: FloatArray = np.where(found, j - 1 + frac, np.nan)
-    return out
-
-
-def plate_heights(
-    volume: Volume[Specimen], axes: StereotaxicAxes[Specimen], xs: FloatArray, ys: FloatArray
-) -> tuple[FloatArray, FloatArray]:
-    """Outer and inner heights z (len(ys), len(xs)) of the dorsal bone plate on vertical rays
-    at stereotaxic (ML = xs, AP = ys); NaN where a ray meets no bone (module docstring)."""
-    data = ndimage.gaussian_filter(np.asarray(volume.data, dtype=np.float32), 0.5)
-    coeffs = ndimage.spline_filter(data, order=3)  # once, not per row
-    inv = np.linalg.inv(volume.affine)
-    zs = np.arange(RAY_TOP_MM, RAY_BOTTOM_MM, -RAY_STEP_Z_MM)
-    outer = np.full((len(ys), len(xs)), np.nan)
-    inner = np.full((len(ys), len(xs)), np.nan)
-    basis = np.column_stack([axes.ml, axes.ap, axes.dv])  # specimen xyz -> RAS offsets
-    for iy, y in enumerate(ys):
-        pts = np.stack(np.meshgrid(xs, [y], zs, indexing="ij"), axis=-1).reshape(-1, 3)
-        ras = axes.origin + pts @ basis.T
-        ijk = ras @ inv[:3, :3].T + inv[:3, 3]
-        raw = ndimage.map_coordinates(
-            coeffs, ijk.T, order=3, mode="constant", cval=0.0, prefilter=False
-        )
-        prof: FloatArray = np.asarray(raw, dtype=np.float64).reshape(len(xs), len(zs))
-        bone = prof >= BONE_THRESHOLD
-        has = bone.any(axis=1)
-        j_in = np.argmax(bone, axis=1)
-        idx = np.arange(len(zs))[None, :]
-        exit_ = (~bone) & (idx > j_in[:, None])
-        j_out = np.where(exit_.any(axis=1), np.argmax(exit_, axis=1), len(zs) - 1)
-        inside = (idx >= j_in[:, None]) & (idx < j_out[:, None])
-        peak = np.where(inside, prof, -np.inf).max(axis=1)
-        j_peak = np.argmax(np.where(inside, prof, -np.inf), axis=1)
-        level = np.maximum(float(BONE_THRESHOLD), 0.5 * peak)
-        f_out = _crossing(prof, level, np.maximum(j_in - 1, 0), rising=True)
-        f_in = _crossing(prof, level, j_peak, rising=False)
-        ok = has & np.isfinite(f_out) & np.isfinite(f_in)
-        outer[iy] = np.where(ok, RAY_TOP_MM - f_out * RAY_STEP_Z_MM, np.nan)
-        inner[iy] = np.where(ok, RAY_TOP_MM - f_in * RAY_STEP_Z_MM, np.nan)
-    return outer, inner
 
 
 def _fill(a: FloatArray) -> FloatArray:

@@ -40,8 +40,9 @@ that name (the task's points over its sutures) keeps its open-loop depth through
 until every other point is penetrated, and is then refined alone in steps of at most
 ``through_step_mm`` (each phase with its own ``max_refinements``).
 
-Safety: depth never exceeds D_P + ``max_over_prior_mm`` anywhere (below the measured and the
-planned surface alike); the refinement that would
+Safety: depth never exceeds D_P + ``max_over_prior_mm`` anywhere, or the prior's largest
+thickness + it where the prior has one (``MillingPlan.thickness_bound``), below the measured
+and the planned surface alike; the refinement that would
 is refused and the run ends in S_term with the fault recorded (the run loop then retracts).
 """
 
@@ -125,7 +126,8 @@ class StateAdaptiveConfig:
     contact_confirm_s: Annotated[float, Ge(0.0), Le(1.0)] = 0.02
     probe_max_force_n: Annotated[float, Gt(0.0), Le(5.0)] = 1.0
     hanning_points: Annotated[int, Le(201)] = 9
-    # the depth cap below D_P; the thinnest skull the paper names is 0.27 mm
+    # the depth cap below D_P (or the prior's largest thickness); the thinnest skull the paper
+    # names is 0.27 mm
     max_over_prior_mm: Annotated[float, Ge(0.0), Le(0.3)] = 0.15
     max_refinements: Annotated[int, Ge(1), Le(1000)] = 30
     # guard against a jammed or off-plan burr: about twice the highest thrust of normal passes
@@ -877,15 +879,16 @@ class StateAdaptive(MillingController):
             path.closed,
             c.smooth_increments,
         )
-        limit = plan.thickness.depths_mm + c.max_over_prior_mm
+        limit = plan.thickness_bound.depths_mm + c.max_over_prior_mm
         # The limit holds below the measured surface and below the planned one alike; below
         # the measured one only, mouse 4003 milled on to dura damage instead of stopping with
         # bone left where its plan lay 0.1 mm high (docs/method.md, eleventh round).
         offset = ctx.surface_offset_mm if ctx.surface_offset_mm is not None else 0.0
         if np.any(np.maximum(target, target - offset) > limit + 1e-9):
+            bound = "D_P" if plan.thickness_max is None else "the prior's largest thickness"
             ctx.fault = (
-                f"refinement would exceed D_P + {c.max_over_prior_mm} mm without termination "
-                "evidence; stopped"
+                f"refinement would exceed {bound} + {c.max_over_prior_mm} mm without "
+                "termination evidence; stopped"
             )
             ctx.enter(MillingState.ABORTED)
             return
@@ -925,7 +928,7 @@ class StateAdaptive(MillingController):
         c, plan = self.config, ctx.plan
         if c.clearing_pass_mm <= 0 or c.clearing_passes == 0:
             return
-        limit = plan.thickness.depths_mm + c.max_over_prior_mm
+        limit = plan.thickness_bound.depths_mm + c.max_over_prior_mm
         offset = ctx.surface_offset_mm if ctx.surface_offset_mm is not None else 0.0
         # the limit below the measured surface and the planned one alike, as in refinement
         cap = np.minimum(ctx.depth_mm + c.clearing_pass_mm, np.minimum(limit, limit + offset))

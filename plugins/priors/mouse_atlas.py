@@ -50,6 +50,7 @@ background.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import os
 import tempfile
@@ -87,6 +88,7 @@ from biomill_plugins.datasets.maga2017 import (
     read_volume,
     stereotaxic_axes,
 )
+from biomill_plugins.priors.population import population_thickness, thickness_range
 
 BUILDER_VERSION = 1
 SUTURE_WIDTH_MM = 0.25
@@ -485,9 +487,13 @@ def surface_point(
 
 @dataclass(frozen=True)
 class MouseAtlasConfig:
-    """``atlas_dir``: the maga2017 directory; empty means ``biomill_core.paths.maga2017_dir``."""
+    """``atlas_dir``: the maga2017 directory; empty means ``biomill_core.paths.maga2017_dir``.
+    ``population``: target scans (by name) whose thickness widens D into a range per vertex
+    (``population.py``): D becomes the smallest of the atlas's and theirs, and
+    ``thickness_max_mm`` the largest. Empty: the atlas's D alone (the paper's prior)."""
 
     atlas_dir: str = ""
+    population: tuple[str, ...] = ()
 
 
 class MouseAtlasPrior(PriorSource):
@@ -498,7 +504,12 @@ class MouseAtlasPrior(PriorSource):
 
     def load(self) -> Anatomy:
         root = maga2017_dir(self.config.atlas_dir or None)
-        return build(root)[0]
+        anatomy = build(root)[0]
+        if not self.config.population:
+            return anatomy
+        rows = population_thickness(anatomy, root, self.config.population)
+        lo, hi = thickness_range(anatomy, rows)
+        return dataclasses.replace(anatomy, thickness_mm=lo, thickness_max_mm=hi)
 
     def summary(self, anatomy: Anatomy) -> dict[str, Any]:
         """What ``biomill prior build`` prints."""

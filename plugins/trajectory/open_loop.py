@@ -163,6 +163,7 @@ class OpenLoopSpline(TrajectoryOptimiser):
             layer_depths_mm=layer_depths,
             initial_margin_mm=c.initial_margin_mm,
             regions=constraint.regions,
+            thickness_max=constraint.thickness_max,
         )
 
 

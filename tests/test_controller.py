@@ -313,6 +313,23 @@ def test_depth_never_exceeds_prior_plus_margin_below_either_surface(plan_error_m
     assert deepest.max() >= 0.30 + 0.1 - 0.02 - tol  # it got to the limit, one step short
 
 
+def test_the_depth_cap_follows_the_priors_largest_thickness() -> None:
+    # A population prior's largest thickness, 0.05 mm above D_P, moves the cap as far: the
+    # bone is thicker than both, so the run mills to that cap and stops (unit: one
+    # simulated run on the shell double; the D_P cap of 0.40 is the test above).
+    top = np.full(N, 0.35)
+    plan = dataclasses.replace(_plan(), thickness_max=DepthProfile(top))
+    assert np.array_equal(plan.thickness_bound.depths_mm, top)
+    rig = ShellRig(plan.surface_path.points.xyz, np.full(N, 1.0))
+    ctx = _run_ctx(rig, StateAdaptiveConfig(max_over_prior_mm=0.1, refine_step_mm=0.02), plan)
+    assert ctx.state is MillingState.ABORTED
+    assert ctx.fault is not None and "the prior's largest thickness + 0.1 mm" in ctx.fault
+    tol = 0.005
+    assert 0.45 - 0.02 - tol <= rig.milled.max() <= 0.45 + tol
+    with pytest.raises(InputError, match="thickness_max"):
+        dataclasses.replace(plan, thickness_max=DepthProfile(top[:-1]))
+
+
 def test_nan_in_the_force_stream_is_a_fault() -> None:
     rig = ShellRig(_plan().surface_path.points.xyz, np.full(N, 0.34))
 

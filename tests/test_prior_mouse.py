@@ -14,13 +14,14 @@ from scipy.spatial import cKDTree
 
 from biomill_core.errors import InputError
 from biomill_core.frames import Pri, Specimen
-from biomill_core.geometry import Points
+from biomill_core.geometry import Directions, Points
 from biomill_core.interfaces import PriorSource
 from biomill_core.paths import maga2017_dir
 from biomill_core.registry import Registry
-from biomill_core.values import Anatomy
+from biomill_core.values import Anatomy, Landmarks, TriangleMesh
 from biomill_plugins.datasets import maga2017 as mg
 from biomill_plugins.priors import mouse_atlas as ma
+from biomill_plugins.priors import population as pop
 
 try:
     DATA = maga2017_dir()
@@ -258,3 +259,84 @@ def test_surface_point_places_by_ap_ml(built: tuple[Anatomy, dict[str, Any]]) ->
     assert n.uvw[0] @ axes.ml > 0.05 and n.uvw[0] @ axes.dv > 0.5  # tilted towards the right
     with pytest.raises(InputError, match="outside"):
         ma.surface_point(anatomy, 0.0, 20.0)
+
+
+# ---------------------------------------------------------------- a population's range
+
+POPULATION_SCAN = "CAST_EIJ_"
+
+
+@needs_data
+def test_scan_thickness_reads_the_plate_under_each_vertex() -> None:
+    # Unit: the vertex. A prior whose landmarks are the scan's own: the spline is the
+    # identity (to its smoothing), so each vertex reads the scan's plate where it stands,
+    # the vertical thickness times n_z of the outer surface there.
+    rec = {r.name: r for r in mg.list_targets(_data())}[POPULATION_SCAN]
+    lm = mg.read_landmarks(rec.landmarks, Pri)
+    axes = mg.stereotaxic_axes(lm)
+    lam_ap = axes.coordinates(Points(Pri, lm[mg.LAMBDA][None, :]))[0, 0]
+    step = pop.RAY_STEP_MM
+    aps = lam_ap - 2.0 + step * np.array([30, 50, 70])  # nodes of the module's ray grid
+    mls = -pop.HALF_ML_MM + step * np.array([50, 100, 150])  # ML -2.5, 0, 2.5
+    st = np.array([(a, m) for a in aps for m in mls])
+    verts = np.array([axes.point(a, m, 0.0).xyz[0] for a, m in st])
+    anatomy = Anatomy(
+        name="probe_points",
+        surface=TriangleMesh(
+            Points(Pri, verts),
+            np.array([[0, 1, 3]]),
+            Directions(Pri, np.tile(axes.dv, (len(verts), 1))),
+        ),
+        thickness_mm=np.full(len(verts), 0.3),
+        labels=np.zeros(len(verts), dtype=np.int64),
+        scheme=ma.SCHEME,
+        landmarks=lm,
+    )
+    got = pop.scan_thickness(anatomy, rec.scan, rec.landmarks)
+    volume = mg.read_volume(rec.scan, Pri)
+    for (a, m), value in zip(st, got, strict=True):
+        xs, ys = m + step * np.array([-1, 0, 1]), a + step * np.array([-1, 0, 1])
+        outer, inner = mg.plate_heights(volume, axes, xs, ys)
+        zy, zx = np.gradient(outer, step)
+        expect = (outer - inner)[1, 1] / np.sqrt(1.0 + zx[1, 1] ** 2 + zy[1, 1] ** 2)
+        assert 0.1 < expect < 0.6
+        assert value == pytest.approx(expect, abs=0.005), (a, m)
+
+
+@needs_data
+def test_a_population_widens_d_into_a_range(
+    built: tuple[Anatomy, dict[str, Any]], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # Unit: the vertex. D becomes the smaller of the atlas's and the scan's, thickness_max
+    # the larger; where the scan read nothing (off its vault) the atlas's D stays both.
+    anatomy, s = built
+    monkeypatch.setenv("BIOMILL_CACHE", str(Path(s["cache"]).parents[1]))
+    ranged = ma.MouseAtlasPrior(ma.MouseAtlasConfig(population=(POPULATION_SCAN,))).load()
+    row = pop.population_thickness(anatomy, _data(), (POPULATION_SCAN,))[0]  # the cache's
+    ok = np.isfinite(row)
+    par = ma.parietal_mask(anatomy)
+    assert ok[par].mean() > 0.95  # the parietal vault lies within the rays read
+    assert 0.15 < float(np.median(row[par])) < 0.45
+    d = anatomy.thickness_mm
+    assert ranged.thickness_max_mm is not None
+    np.testing.assert_array_equal(ranged.thickness_mm, np.where(ok, np.minimum(d, row), d))
+    np.testing.assert_array_equal(ranged.thickness_max_mm, np.where(ok, np.maximum(d, row), d))
+    assert np.any(ranged.thickness_mm[par] < d[par]) and np.any(ranged.thickness_max_mm > d)
+    with pytest.raises(InputError, match=r"not in .*valid: .*CAST_EIJ_"):
+        pop.population_thickness(anatomy, _data(), ("NO_SUCH_STRAIN",))
+
+
+def test_thickness_range_takes_the_atlas_where_the_population_read_nothing() -> None:
+    verts = np.eye(3)
+    anatomy = Anatomy(
+        name="three",
+        surface=TriangleMesh(Points(Pri, verts), np.array([[0, 1, 2]]), Directions(Pri, verts)),
+        thickness_mm=np.array([0.3, 0.3, 0.3]),
+        labels=np.zeros(3, dtype=np.int64),
+        scheme=ma.SCHEME,
+        landmarks=Landmarks(("13",), Points(Pri, verts[:1])),
+    )
+    rows = np.array([[0.2, np.nan, np.nan], [0.4, 0.35, np.nan]])
+    lo, hi = pop.thickness_range(anatomy, rows)
+    np.testing.assert_array_equal(lo, [0.2, 0.3, 0.3])
+    np.testing.assert_array_equal(hi, [0.4, 0.35, 0.3])

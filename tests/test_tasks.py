@@ -607,3 +607,35 @@ def test_a_ball_meets_the_inner_surface_first_on_its_thinner_side() -> None:
         got = contour.ball_depths(surface, hit, 0.5)
         np.testing.assert_allclose(got, expect, atol=1e-3)
         assert np.all(got <= hit.thickness_mm + 1e-12)
+
+
+def test_the_priors_largest_thickness_is_sampled_along_the_contour() -> None:
+    # Unit: the contour point. A prior with a range (thickness_max = D + 0.1 + 0.05 x) gives
+    # the constraint its largest thickness, interpolated like D; the cross-suture circle's
+    # held runs are milled as one, so each takes its run's smallest D and largest maximum.
+    base = synthetic_mouse()
+    xy = base.surface.vertices.xyz[:, :2]
+    top = base.thickness_mm + 0.1 + 0.05 * np.abs(xy[:, 0])
+    ranged = dataclasses.replace(base, thickness_max_mm=top)
+    for shape in ("circle", "cross_suture_circle"):
+        task = MouseCranialWindow(MouseCranialWindowConfig(shape=shape))
+        plain, wide = task.constraint(base), task.constraint(ranged)
+        assert plain.thickness_max is None and wide.thickness_max is not None
+        np.testing.assert_array_equal(wide.thickness.depths_mm, plain.thickness.depths_mm)
+        hi = wide.thickness_max.depths_mm
+        p = wide.contour.points.xyz
+        expect = skull_thickness(p[:, :2]) + 0.1 + 0.05 * np.abs(p[:, 0])
+        if shape == "cross_suture_circle":
+            over = np.zeros(len(hi), bool)
+            over[list(wide.regions["over_suture"])] = True
+            runs = [list(r) for r in suture_runs(over)]
+            assert runs
+            for r in runs:
+                assert np.ptp(hi[r]) == 0.0 and hi[r][0] >= expect[r].max() - 2e-3
+            free = ~over
+            np.testing.assert_allclose(hi[free], expect[free], atol=2e-3)
+        else:
+            np.testing.assert_allclose(hi, expect, atol=2e-3)  # linear over 0.05 mm faces
+        assert np.all(hi >= wide.thickness.depths_mm)
+    with pytest.raises(InputError, match="thickness_max_mm"):
+        dataclasses.replace(base, thickness_max_mm=base.thickness_mm - 0.01)

@@ -4,12 +4,13 @@ covered by the controller and run-loop tests; a full trial takes minutes)."""
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from typing import Any
 
 import pytest
 
-from biomill_core.errors import InputError
+from biomill_core.errors import ConfigError, InputError
 from biomill_core.registry import Registry
 from biomill_plugins.experiments import cranial, trials, window
 from biomill_plugins.experiments.trials import Trial
@@ -115,6 +116,21 @@ def test_cranial_names_the_valid_scans_for_an_unknown_one(monkeypatch: pytest.Mo
         cranial.Cranial(cfg).run(Registry.load())
     with pytest.raises(ValueError, match="keeps only the first 1 of the 2 scans named"):
         cranial.CranialConfig(scan=("A_J_", "B6AF1_J_"), scans=1)
+
+
+def test_cranial_refuses_a_prior_learned_from_a_scan_it_mills(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    rec = Recorder()
+    monkeypatch.setattr(trials, "run_trial", rec)
+    sets = ('prior.population=["CAST_EIJ_", "C57BL6_J_"]',)
+    cfg = cranial.CranialConfig(scan=("C57BL6_J_",), geometry=("circle",), workers=1, sets=sets)
+    with pytest.raises(ConfigError, match=r"prior\.population includes C57BL6_J_, a scan"):
+        cranial.Cranial(cfg).run(Registry.load())
+    assert rec.calls == []
+    ok = dataclasses.replace(cfg, sets=('prior.population=["CAST_EIJ_"]',))
+    cranial.Cranial(ok).run(Registry.load())
+    assert len(rec.calls) == 1
 
 
 def test_cranial_rejects_an_unknown_geometry() -> None:

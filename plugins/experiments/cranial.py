@@ -17,7 +17,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from biomill_core.component import ComponentSpec
-from biomill_core.errors import InputError
+from biomill_core.config import apply_overrides, resolve
+from biomill_core.errors import ConfigError, InputError
 from biomill_core.hookspecs import hookimpl
 from biomill_core.interfaces import Experiment
 from biomill_core.paths import maga2017_dir
@@ -63,6 +64,17 @@ class CranialConfig(CampaignOptions):
             raise ValueError(f"geometry {bad or '()'} is not valid; valid: {', '.join(GEOMETRIES)}")
 
 
+def _refuse_a_prior_that_saw(registry: Registry, base: list[str], names: list[str]) -> None:
+    """A prior learned from a scan under test would have seen the specimen's truth."""
+    prior = resolve(registry, apply_overrides({}, base)).components["prior"].config
+    seen = sorted(set(getattr(prior, "population", ())) & set(names))
+    if seen:
+        raise ConfigError(
+            f"prior.population includes {', '.join(seen)}, a scan this experiment mills; "
+            "name scans outside the experiment's for the prior"
+        )
+
+
 class Cranial(Experiment):
     """Mouse cranial windows of every geometry on real CT scans."""
 
@@ -89,6 +101,7 @@ class Cranial(Experiment):
             f"backend.targets_dir={root}",
             *c.sets,
         ]
+        _refuse_a_prior_that_saw(registry, base, names)
         jobs = {
             (g, name): Job(
                 f"{g}/{name}", (*base, f"task.shape={g}", f"backend.scan={name}"), c.seed + k

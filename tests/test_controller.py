@@ -1118,3 +1118,26 @@ def test_a_point_deeper_than_its_clamped_neighbours_advances_when_steps_are_smoo
         np.testing.assert_allclose(t[10], 0.3 + 0.02 * (w[1] + w[2]) / w.sum(), atol=1e-12)
     else:
         assert t[10] == pytest.approx(0.3)  # stalled
+
+
+@pytest.mark.parametrize("increments", [False, True])
+def test_a_held_run_apart_does_not_hold_its_neighbours_up(increments: bool) -> None:
+    # Unit: the path point. Points 0-9 are a held run at 0.1 mm; point 10, intact, at 0.3.
+    # Seen by the smoothing, the run stalls point 10 (the test above); apart, point 10's
+    # smoothing sees only its own side and takes the full step, and the run stays.
+    n = 40
+    start = np.full(n, 0.3)
+    start[:10] = 0.1
+    held = np.arange(n) < 10
+    gamma = np.where(held, 1.0, 0.0)  # the controller marks a held run penetrated
+    t = refinement_target(
+        start, gamma, 0.5, 0.02, 3, closed=False, increments=increments, apart=held
+    )
+    np.testing.assert_allclose(t[:10], 0.1)
+    np.testing.assert_allclose(t[10:], 0.32, atol=1e-12)
+    # nothing apart: the same arithmetic as without the argument
+    none = np.zeros(n, dtype=bool)
+    np.testing.assert_array_equal(
+        refinement_target(start, gamma, 0.5, 0.02, 3, False, increments, none),
+        refinement_target(start, gamma, 0.5, 0.02, 3, False, increments),
+    )

@@ -256,6 +256,12 @@ class StateAdaptiveConfig:
     # segment) stalls: development mouse 5000's cross-suture circle left 70-290 um under
     # points with Gamma_i 0 for 20 refinements (docs/method.md, twenty-first round).
     smooth_increments: bool = False
+    # With it: during the first phase the refinement's smoothing does not see the held run
+    # (``refinement_target``'s ``apart``). Held at its open-loop depth, the run pulled its
+    # neighbours' smoothed targets up to it: development mouse 5000's cross-suture circle,
+    # with the population prior, gained ~1 um a refinement behind Lambda with 0.2-0.27 mm
+    # left (docs/method.md, twenty-third round).
+    held_apart: bool = False
 
     def __post_init__(self) -> None:
         if self.n_probes < 2:
@@ -376,19 +382,35 @@ def refinement_target(
     window: int,
     closed: bool,
     increments: bool = False,
+    apart: NDArray[np.bool_] | None = None,
 ) -> FloatArray:
     """eq. refinement_update, Hanning-smoothed; penetrated points keep their executed depth.
     ``step_mm`` is Delta d_r, or one per point. ``increments``: smooth the step instead of
-    the depth profile, so that a point deeper than its neighbours still advances."""
+    the depth profile, so that a point deeper than its neighbours still advances. ``apart``:
+    points that keep their depth this pass and that the others' smoothing does not see (a
+    normalised convolution over the rest): a held run is not milled yet, so its depth says
+    nothing about where its neighbours should go."""
     penetrated = gamma_by_point >= gamma_th
+    if apart is not None:
+        penetrated = penetrated | apart
     w = np.hanning(window + 2)[1:-1]
     mode: Literal["wrap", "nearest"] = "wrap" if closed else "nearest"
+
+    def smoothed(values: FloatArray) -> FloatArray:
+        if apart is None or not apart.any():
+            out: FloatArray = convolve1d(values, w / w.sum(), mode=mode)
+            return out
+        seen = (~apart).astype(np.float64)
+        num = convolve1d(values * seen, w, mode=mode)
+        den = convolve1d(seen, w, mode=mode)
+        return np.where(den > 0.0, num / np.maximum(den, 1e-300), values)
+
     if increments:
-        inc = convolve1d(np.where(penetrated, 0.0, step_mm), w / w.sum(), mode=mode)
+        inc = smoothed(np.where(penetrated, 0.0, step_mm))
         moved: FloatArray = np.where(penetrated, start, start + inc)
         return moved
     raw = np.where(penetrated, start, start + step_mm)
-    smooth = convolve1d(raw, w / w.sum(), mode=mode)
+    smooth = smoothed(raw)
     target: FloatArray = np.where(penetrated, start, np.maximum(smooth, start))
     return target
 
@@ -864,11 +886,13 @@ class StateAdaptive(MillingController):
             gamma_point = np.where(ctx.through_points, 1.0, gamma_point)
         step = self._step(ctx)
         held = self._held(ctx)
+        apart: NDArray[np.bool_] | None = None
         if held.any():
             if self._held_turn(ctx):
                 step = np.minimum(step, c.through_step_mm)  # the held run's turn, finely
             else:
                 gamma_point = np.where(held, 1.0, gamma_point)  # held at its depth
+                apart = held if c.held_apart else None
         start = ctx.depth_mm.copy()
         target = refinement_target(
             start,
@@ -878,6 +902,7 @@ class StateAdaptive(MillingController):
             c.hanning_points,
             path.closed,
             c.smooth_increments,
+            apart,
         )
         limit = plan.thickness_bound.depths_mm + c.max_over_prior_mm
         # The limit holds below the measured surface and below the planned one alike; below

@@ -322,6 +322,12 @@ def test_a_population_widens_d_into_a_range(
     np.testing.assert_array_equal(ranged.thickness_mm, np.where(ok, np.minimum(d, row), d))
     np.testing.assert_array_equal(ranged.thickness_max_mm, np.where(ok, np.maximum(d, row), d))
     assert np.any(ranged.thickness_mm[par] < d[par]) and np.any(ranged.thickness_max_mm > d)
+    # population_cap "atlas": the population only lowers D; the largest stays the atlas's
+    lowered = ma.MouseAtlasPrior(
+        ma.MouseAtlasConfig(population=(POPULATION_SCAN,), population_cap="atlas")
+    ).load()
+    np.testing.assert_array_equal(lowered.thickness_mm, ranged.thickness_mm)
+    np.testing.assert_array_equal(lowered.thickness_max_mm, d)
     with pytest.raises(InputError, match=r"not in .*valid: .*CAST_EIJ_"):
         pop.population_thickness(anatomy, _data(), ("NO_SUCH_STRAIN",))
 

@@ -57,7 +57,7 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import open3d as o3d
@@ -490,10 +490,14 @@ class MouseAtlasConfig:
     """``atlas_dir``: the maga2017 directory; empty means ``biomill_core.paths.maga2017_dir``.
     ``population``: target scans (by name) whose thickness widens D into a range per vertex
     (``population.py``): D becomes the smallest of the atlas's and theirs, and
-    ``thickness_max_mm`` the largest. Empty: the atlas's D alone (the paper's prior)."""
+    ``thickness_max_mm`` the largest. Empty: the atlas's D alone (the paper's prior).
+    ``population_cap``: what ``thickness_max_mm`` is, so what bounds a controller's depth:
+    the population's thickest (``thickest``) or the atlas's D (``atlas``: the population
+    only lowers D)."""
 
     atlas_dir: str = ""
     population: tuple[str, ...] = ()
+    population_cap: Literal["thickest", "atlas"] = "thickest"
 
 
 class MouseAtlasPrior(PriorSource):
@@ -509,6 +513,8 @@ class MouseAtlasPrior(PriorSource):
             return anatomy
         rows = population_thickness(anatomy, root, self.config.population)
         lo, hi = thickness_range(anatomy, rows)
+        if self.config.population_cap == "atlas":
+            hi = anatomy.thickness_mm
         return dataclasses.replace(anatomy, thickness_mm=lo, thickness_max_mm=hi)
 
     def summary(self, anatomy: Anatomy) -> dict[str, Any]:

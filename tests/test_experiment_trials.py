@@ -4,13 +4,12 @@ covered by the controller and run-loop tests; a full trial takes minutes)."""
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Sequence
 from typing import Any
 
 import pytest
 
-from biomill_core.errors import ConfigError, InputError
+from biomill_core.errors import InputError
 from biomill_core.registry import Registry
 from biomill_plugins.experiments import cranial, trials, window
 from biomill_plugins.experiments.trials import Trial
@@ -118,19 +117,24 @@ def test_cranial_names_the_valid_scans_for_an_unknown_one(monkeypatch: pytest.Mo
         cranial.CranialConfig(scan=("A_J_", "B6AF1_J_"), scans=1)
 
 
-def test_cranial_refuses_a_prior_learned_from_a_scan_it_mills(
+def test_cranial_leaves_each_scan_out_of_the_priors_population(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
+    # Unit: the trial. A scan the population names is milled with the population less
+    # itself; the others with the whole of it.
     rec = Recorder()
     monkeypatch.setattr(trials, "run_trial", rec)
-    sets = ('prior.population=["CAST_EIJ_", "C57BL6_J_"]',)
-    cfg = cranial.CranialConfig(scan=("C57BL6_J_",), geometry=("circle",), workers=1, sets=sets)
-    with pytest.raises(ConfigError, match=r"prior\.population includes C57BL6_J_, a scan"):
-        cranial.Cranial(cfg).run(Registry.load())
-    assert rec.calls == []
-    ok = dataclasses.replace(cfg, sets=('prior.population=["CAST_EIJ_"]',))
-    cranial.Cranial(ok).run(Registry.load())
-    assert len(rec.calls) == 1
+    sets = ('prior.population=["CAST_EIJ_", "C57BL6_J_", "FVB_NJ_"]',)
+    cfg = cranial.CranialConfig(
+        scan=("C57BL6_J_", "C57BL_10J_"), geometry=("circle",), workers=1, sets=sets
+    )
+    cranial.Cranial(cfg).run(Registry.load())
+    by_scan = {o[-1]: o for o, _ in rec.calls}
+    own = by_scan["backend.scan=C57BL6_J_"]
+    assert 'prior.population=["CAST_EIJ_", "FVB_NJ_"]' in own
+    assert own.index('prior.population=["CAST_EIJ_", "FVB_NJ_"]') > own.index(sets[0])
+    other = by_scan["backend.scan=C57BL_10J_"]
+    assert [o for o in other if o.startswith("prior.population")] == [sets[0]]
 
 
 def test_cranial_rejects_an_unknown_geometry() -> None:

@@ -18,7 +18,7 @@ from typing import Any
 
 from biomill_core.component import ComponentSpec
 from biomill_core.config import apply_overrides, resolve
-from biomill_core.errors import ConfigError, InputError
+from biomill_core.errors import InputError
 from biomill_core.hookspecs import hookimpl
 from biomill_core.interfaces import Experiment
 from biomill_core.paths import maga2017_dir
@@ -64,15 +64,18 @@ class CranialConfig(CampaignOptions):
             raise ValueError(f"geometry {bad or '()'} is not valid; valid: {', '.join(GEOMETRIES)}")
 
 
-def _refuse_a_prior_that_saw(registry: Registry, base: list[str], names: list[str]) -> None:
-    """A prior learned from a scan under test would have seen the specimen's truth."""
+def _unseen(registry: Registry, base: list[str], names: list[str]) -> dict[str, tuple[str, ...]]:
+    """Per scan, the override that leaves it out of the prior's population (none where the
+    population does not name it): a prior learned from the specimen would have seen its
+    truth, so each scan is milled with the population less itself (leave one out)."""
     prior = resolve(registry, apply_overrides({}, base)).components["prior"].config
-    seen = sorted(set(getattr(prior, "population", ())) & set(names))
-    if seen:
-        raise ConfigError(
-            f"prior.population includes {', '.join(seen)}, a scan this experiment mills; "
-            "name scans outside the experiment's for the prior"
-        )
+    population: tuple[str, ...] = getattr(prior, "population", ())
+    out: dict[str, tuple[str, ...]] = {}
+    for name in names:
+        if name in population:
+            rest = ", ".join(f'"{s}"' for s in population if s != name)
+            out[name] = (f"prior.population=[{rest}]",)
+    return out
 
 
 class Cranial(Experiment):
@@ -101,10 +104,12 @@ class Cranial(Experiment):
             f"backend.targets_dir={root}",
             *c.sets,
         ]
-        _refuse_a_prior_that_saw(registry, base, names)
+        unseen = _unseen(registry, base, names)
         jobs = {
             (g, name): Job(
-                f"{g}/{name}", (*base, f"task.shape={g}", f"backend.scan={name}"), c.seed + k
+                f"{g}/{name}",
+                (*base, *unseen.get(name, ()), f"task.shape={g}", f"backend.scan={name}"),
+                c.seed + k,
             )
             for g in c.geometry
             for k, name in enumerate(names)

@@ -9,8 +9,8 @@ vertices into that frame by a thin-plate spline through the landmarks that the p
 scan share, and takes the plate's thickness along its surface normal (vertical thickness x
 n_z) there. Vertices outside a scan's vault read NaN for it.
 
-The scans named must not include the specimen a run mills (the cranial experiment refuses
-that): they stand for the mice the prior was learned from.
+The scans named stand for the mice the prior was learned from, so not the specimen a run
+mills: the cranial experiment leaves each of its scans out of the population.
 """
 
 from __future__ import annotations

@@ -66,6 +66,15 @@ MOUSE_CONTROLLER = {
     "through_lag_zero": True,
 }
 
+# The mouse prior's thickness lowered to the least of the atlas and six scans that no
+# experiment, calibration or development set uses (the depth cap stays the atlas's D + 0.15
+# mm). Adopted by the twenty-third round's third rule on the calibration scans: 1 dura
+# damage against P2's 2, 7 successes as before (docs/method.md).
+MOUSE_PRIOR: dict[str, Any] = {
+    "population": ("CAST_EIJ_", "CBA_CAJ_", "FVB_NJ_", "MRL_MPJ_", "NOD_SHILTJ_", "NZW_LACJ_"),
+    "population_cap": "atlas",
+}
+
 Shape = Literal["circle", "square", "obround", "cross_suture_circle"]
 SHAPES: tuple[str, ...] = ("circle", "square", "obround", "cross_suture_circle")
 
@@ -171,7 +180,10 @@ class MouseCranialWindow(Task):
         # Gamma_th on the controller's default probe: scripts/calibrate_perception.py
         # --specimen mouse (the 12 scans the cranial experiment does not use; docs/method.md).
         held = {"held_region": "over_suture"} if self.config.shape == "cross_suture_circle" else {}
-        return {"controller": {"gamma_th": MOUSE_GAMMA_TH, **MOUSE_CONTROLLER, **held}}
+        return {
+            "prior": MOUSE_PRIOR,
+            "controller": {"gamma_th": MOUSE_GAMMA_TH, **MOUSE_CONTROLLER, **held},
+        }
 
     def outline(self) -> contour.Outline:
         c = self.config

@@ -411,10 +411,14 @@ def task_show(name: str, sets: tuple[str, ...], as_json: bool) -> None:
     prior_name = the_task.default_components().get("prior")
     if prior_name is None:
         raise ConfigError(f"task {name!r} names no default prior")
-    anatomy = registry.get(PriorSource, prior_name).load()
+    # the prior as a run of this task configures it (its calibrated defaults included)
+    prior_spec = registry.spec(PriorSource, prior_name)
+    prior_params = dict(the_task.component_defaults().get("prior", {}))
+    prior_config = parse_params(prior_spec.config, prior_params, f"prior {prior_name!r}")
+    anatomy = registry.get(PriorSource, prior_name, prior_config).load()
     t = the_task.constraint(anatomy)
     d = t.thickness.depths_mm
-    summary = {
+    summary: dict[str, Any] = {
         "task": name,
         "prior": prior_name,
         "points": len(t.contour),
@@ -422,6 +426,13 @@ def task_show(name: str, sets: tuple[str, ...], as_json: bool) -> None:
         "thickness_mm": {"min": float(d.min()), "mean": float(d.mean()), "max": float(d.max())},
         "regions": {k: len(v) for k, v in t.regions.items()},
     }
+    if t.thickness_max is not None:
+        top = t.thickness_max.depths_mm
+        summary["thickness_max_mm"] = {
+            "min": float(top.min()),
+            "mean": float(top.mean()),
+            "max": float(top.max()),
+        }
     if as_json:
         _emit(summary)
     else:

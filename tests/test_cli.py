@@ -102,3 +102,21 @@ def test_config_show_prints_toml_that_resolves_to_the_same_config(task: str) -> 
         resolve(registry, apply_overrides({}, [f"task.name={task}", "controller.feed_mm_s=0.4"]))
     )
     assert again == direct
+
+
+def test_task_show_builds_the_prior_as_a_run_of_the_task_does() -> None:
+    # Unit: one task's constraint. The mouse task's prior carries a population (its
+    # calibrated default): D_P as a run sees it, lowered behind Lambda from the atlas's, and
+    # the atlas's D as the largest thickness (population_cap "atlas").
+    from biomill_core.interfaces import PriorSource
+    from biomill_core.registry import Registry
+    from biomill_tasks.mouse_cranial_window import MouseCranialWindow, MouseCranialWindowConfig
+
+    shape = "cross_suture_circle"
+    out = _run("task", "show", "mouse_cranial_window", "--set", f"shape={shape}", "--json")
+    assert out.returncode == 0, out.stderr
+    shown = json.loads(out.stdout)
+    atlas = Registry.load().get(PriorSource, "mouse_atlas").load()
+    d = MouseCranialWindow(MouseCranialWindowConfig(shape=shape)).constraint(atlas)
+    assert shown["thickness_mm"]["max"] < d.thickness.depths_mm.max() - 0.1
+    assert shown["thickness_max_mm"]["max"] == pytest.approx(d.thickness.depths_mm.max())

@@ -293,14 +293,16 @@ def test_scan_thickness_reads_the_plate_under_each_vertex() -> None:
         landmarks=lm,
     )
     got = pop.scan_thickness(anatomy, rec.scan, rec.landmarks)
-    volume = mg.read_volume(rec.scan, Pri)
-    for (a, m), value in zip(st, got, strict=True):
-        xs, ys = m + step * np.array([-1, 0, 1]), a + step * np.array([-1, 0, 1])
-        outer, inner = mg.plate_heights(volume, axes, xs, ys)
-        zy, zx = np.gradient(outer, step)
-        expect = (outer - inner)[1, 1] / np.sqrt(1.0 + zx[1, 1] ** 2 + zy[1, 1] ** 2)
+    # each point's 3 x 3 rays, all read in one call (the volume's filtering is the cost)
+    offsets = step * np.array([-1, 0, 1])
+    xs, ys = (mls[:, None] + offsets).ravel(), (aps[:, None] + offsets).ravel()
+    outer, inner = mg.plate_heights(mg.read_volume(rec.scan, Pri), axes, xs, ys)
+    for k, value in enumerate(got):
+        rows, cols = slice(3 * (k // 3), 3 * (k // 3) + 3), slice(3 * (k % 3), 3 * (k % 3) + 3)
+        zy, zx = np.gradient(outer[rows, cols], step)
+        expect = (outer - inner)[rows, cols][1, 1] / np.sqrt(1.0 + zx[1, 1] ** 2 + zy[1, 1] ** 2)
         assert 0.1 < expect < 0.6
-        assert value == pytest.approx(expect, abs=0.005), (a, m)
+        assert value == pytest.approx(expect, abs=0.005), st[k]
 
 
 @needs_data

@@ -36,6 +36,9 @@ def fake_trial(registry: Registry, overrides: Sequence[str], seed: int) -> Trial
     """A trial whose outcome is a function of its seed and overrides alone."""
     if "raise" in overrides:
         raise RuntimeError(f"trial {seed} broke")
+    for o in overrides:  # where the test watches which process runs it
+        if o.startswith("pids="):
+            (Path(o.split("=")[1]) / f"{seed}").write_text(str(os.getpid()))
     delay = [float(o.split("=")[1]) for o in overrides if o.startswith("sleep=")]
     if delay:
         time.sleep(delay[0])
@@ -111,6 +114,50 @@ from biomill_plugins.experiments.campaign import CampaignOptions, run_campaign
 run_campaign(EMPTY, "fake", CampaignOptions(workers=1, out={out!r}), _jobs(12, "sleep=0.4"),
              fake_trial)
 """
+
+
+_ORPHAN = """
+import sys
+sys.path.insert(0, {tests!r})
+from test_campaign import EMPTY, _jobs, fake_trial
+from biomill_plugins.experiments.campaign import CampaignOptions, run_campaign
+if __name__ == "__main__":
+    run_campaign(EMPTY, "fake", CampaignOptions(workers=2), _jobs(6, "sleep=60", "pids={pids}"),
+                 fake_trial)
+"""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except FileNotFoundError:
+        return False
+    return state != "Z"  # a zombie has exited; only its parent has not reaped it
+
+
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="reads /proc")
+def test_the_workers_of_a_killed_campaign_exit(tmp_path: Path) -> None:
+    # Unit: one campaign's worker processes. Only the parent is killed (as `kill -9 PID`
+    # does); its workers, mid-trial with more queued, must not go on without it.
+    pids = tmp_path / "pids"
+    pids.mkdir()
+    script = tmp_path / "orphan.py"
+    script.write_text(_ORPHAN.format(tests=str(Path(__file__).parent), pids=str(pids)))
+    child = subprocess.Popen([sys.executable, str(script)], start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and len(list(pids.iterdir())) < 2:
+            time.sleep(0.05)
+        workers = [int(p.read_text()) for p in pids.iterdir()]
+        assert len(workers) == 2 and child.pid not in workers
+        os.kill(child.pid, signal.SIGKILL)
+        child.wait()
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and any(_alive(w) for w in workers):
+            time.sleep(0.1)
+        assert not any(_alive(w) for w in workers), "a worker outlived its campaign"
+    finally:
+        os.killpg(child.pid, signal.SIGKILL)
 
 
 def test_a_killed_campaign_resumes_with_nothing_lost_or_counted_twice(tmp_path: Path) -> None:

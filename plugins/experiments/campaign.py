@@ -13,6 +13,8 @@ import json
 import os
 import re
 import socket
+import threading
+import time
 import traceback
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -186,6 +188,17 @@ def _init_worker(threads: int) -> None:
     import torch
 
     torch.set_num_threads(threads)  # the workers share the cores, not each take them all
+    parent = os.getppid()
+    threading.Thread(target=_exit_when_orphaned, args=(parent,), daemon=True).start()
+
+
+def _exit_when_orphaned(parent: int, period_s: float = 1.0) -> None:
+    """A worker whose campaign was killed (SIGKILL, or SIGTERM's default) has nobody to
+    report to; without this it went on running the queued trials for minutes."""
+    while True:
+        time.sleep(period_s)
+        if os.getppid() != parent:
+            os._exit(1)
 
 
 def _run_job(runner: Runner, shared: SharedRunner | None, bundle: tuple[Job, ...]) -> list[Trial]:

@@ -275,9 +275,9 @@ def test_scan_thickness_reads_the_plate_under_each_vertex() -> None:
     lm = mg.read_landmarks(rec.landmarks, Pri)
     axes = mg.stereotaxic_axes(lm)
     lam_ap = axes.coordinates(Points(Pri, lm[mg.LAMBDA][None, :]))[0, 0]
-    step = pop.RAY_STEP_MM
+    step = mg.VAULT_RAY_STEP_MM
     aps = lam_ap - 2.0 + step * np.array([30, 50, 70])  # nodes of the module's ray grid
-    mls = -pop.HALF_ML_MM + step * np.array([50, 100, 150])  # ML -2.5, 0, 2.5
+    mls = -mg.VAULT_HALF_ML_MM + step * np.array([50, 100, 150])  # ML -2.5, 0, 2.5
     st = np.array([(a, m) for a in aps for m in mls])
     verts = np.array([axes.point(a, m, 0.0).xyz[0] for a, m in st])
     anatomy = Anatomy(

@@ -53,17 +53,20 @@ from biomill_hardware.specimens.truth import Grid, SpecimenTruth
 from biomill_plugins.datasets.maga2017 import (
     BREGMA,
     LAMBDA,
+    VAULT_ANTERIOR_MM,
+    VAULT_BEHIND_LAMBDA_MM,
+    VAULT_HALF_ML_MM,
     list_targets,
     plate_heights,
     read_landmarks,
     read_volume,
     stereotaxic_axes,
+    vault_rays,
 )
 from biomill_plugins.priors.mouse_atlas import SCHEME, label_vertices
 
 CELL_MM = 0.02
-RAY_STEP_XY_MM = 0.05
-HALF_ML_MM = 5.0
+HALF_ML_MM = VAULT_HALF_ML_MM
 SITE_APML = (-2.0, 2.5)
 """The window site (AP, ML) mm from Bregma: the default cranial window of the task."""
 SUTURE_DARKEN = 0.62
@@ -131,10 +134,9 @@ def make_mouse(
     axes = stereotaxic_axes(lm_ras)
     lm_st = axes.coordinates(lm_ras.points)  # (AP, ML, DV) per landmark
     lam_ap = float(lm_st[lm_ras.names.index(LAMBDA), 0])
-    y_lo, y_hi = lam_ap - 2.0, 3.0
+    y_lo, y_hi = lam_ap - VAULT_BEHIND_LAMBDA_MM, VAULT_ANTERIOR_MM
 
-    xs = np.arange(-HALF_ML_MM, HALF_ML_MM + 1e-9, RAY_STEP_XY_MM)
-    ys = np.arange(y_lo, y_hi + 1e-9, RAY_STEP_XY_MM)
+    xs, ys = vault_rays(lam_ap)
     out_c, in_c = plate_heights(volume, axes, xs, ys)
     missing = ~np.isfinite(out_c)
     out_c = _fill(out_c)

@@ -271,6 +271,20 @@ def list_targets(root: Path) -> list[TargetRecord]:
 RAY_STEP_Z_MM = 0.02
 RAY_TOP_MM, RAY_BOTTOM_MM = 2.5, -3.5
 """Vertical rays from DV +2.5 to -3.5 mm (stereotaxic), sampled every 0.02 mm."""
+VAULT_RAY_STEP_MM = 0.05
+VAULT_HALF_ML_MM = 5.0
+VAULT_BEHIND_LAMBDA_MM, VAULT_ANTERIOR_MM = 2.0, 3.0
+"""The dorsal vault read: rays every 0.05 mm over ML within +-5 mm and AP from Lambda - 2 mm
+to Bregma + 3 mm (the simulator's specimen and the population prior alike)."""
+
+
+def vault_rays(lambda_ap_mm: float) -> tuple[FloatArray, FloatArray]:
+    """The rays' stereotaxic (ML, AP) axes over a vault whose Lambda lies at ``lambda_ap_mm``."""
+    xs = np.arange(-VAULT_HALF_ML_MM, VAULT_HALF_ML_MM + 1e-9, VAULT_RAY_STEP_MM)
+    ys = np.arange(
+        lambda_ap_mm - VAULT_BEHIND_LAMBDA_MM, VAULT_ANTERIOR_MM + 1e-9, VAULT_RAY_STEP_MM
+    )
+    return xs, ys
 
 
 def _crossing(

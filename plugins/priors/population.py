@@ -32,19 +32,16 @@ from biomill_core.paths import cache_dir, cache_lock
 from biomill_core.values import Anatomy
 from biomill_plugins.datasets.maga2017 import (
     LAMBDA,
+    VAULT_RAY_STEP_MM,
     list_targets,
     plate_heights,
     read_landmarks,
     read_volume,
     stereotaxic_axes,
+    vault_rays,
 )
 
 VERSION = 1
-RAY_STEP_MM = 0.05
-"""Ray spacing over each scan's vault, as the simulator's (``hardware/specimens/mouse.py``)."""
-HALF_ML_MM = 5.0
-ANTERIOR_MM = 3.0
-"""The vault read: ML within +-5 mm, AP from Lambda - 2 mm to Bregma + 3 mm."""
 TPS_SMOOTHING = 1e-3
 """A near-interpolating spline: hand-placed landmarks are good to ~0.05 mm (the README)."""
 
@@ -55,10 +52,9 @@ def scan_thickness(anatomy: Anatomy, scan: Path, landmarks: Path) -> FloatArray:
     lm = read_landmarks(landmarks, Pri)
     axes = stereotaxic_axes(lm)
     lam_ap = float(axes.coordinates(Points(Pri, lm[LAMBDA][None, :]))[0, 0])
-    xs = np.arange(-HALF_ML_MM, HALF_ML_MM + 1e-9, RAY_STEP_MM)
-    ys = np.arange(lam_ap - 2.0, ANTERIOR_MM + 1e-9, RAY_STEP_MM)
+    xs, ys = vault_rays(lam_ap)  # the simulator's rays over the vault
     outer, inner = plate_heights(volume, axes, xs, ys)
-    zy, zx = np.gradient(outer, RAY_STEP_MM)
+    zy, zx = np.gradient(outer, VAULT_RAY_STEP_MM)
     normal = (outer - inner) / np.sqrt(1.0 + zx**2 + zy**2)
     shared = [n for n in anatomy.landmarks.names if n in lm.names]
     if len(shared) < 10:

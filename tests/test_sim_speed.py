@@ -179,6 +179,52 @@ def test_compiled_probe_balance_is_the_python_bisection_bit_for_bit() -> None:
     assert contacts > 100  # most draws press into the shell
 
 
+def _probe_reference(wp: Workpiece, p: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """``Workpiece.probe`` before its early return for a burr clear of the surface: the
+    normal, the balance and the indentation at the balanced point, whatever the gap."""
+    iy, ix = wp._cell(p[:2])
+    n = wp._normal(iy, ix)
+    c_n = float(n @ c @ n)
+    mag, _ = wp._balance(p, n, c_n, 0.5)
+    q = p + c_n * mag * n
+    delta = wp.indentation(q, 0.5) * n[2]
+    if delta <= 0.0:
+        return np.zeros(3)
+    at = _contact_xy(q, n, 0.5)
+    mag = wp.probe_force_magnitude(at, delta)
+    if wp._fracture(at, mag):
+        return _probe_reference(wp, p, c)
+    out: np.ndarray = mag * n
+    return out
+
+
+def test_a_probe_clear_of_the_surface_is_the_full_balance_bit_for_bit() -> None:
+    """Every control period of an approach asks the still burr's force: clear of the
+    surface it now returns at the first indentation. The force (and any ligament it breaks)
+    is the full path's, in air, grazing and in contact, on and beside a groove."""
+    import copy
+
+    from test_sim_world import flat_truth, mill_circle
+
+    wp = Workpiece(flat_truth(0.32, half=2.0))
+    mill_circle(wp, 1.0, 0.28, gap_deg=60.0)
+    rng = np.random.default_rng(12)
+    clear = contacts = 0
+    for _ in range(300):
+        xy = rng.uniform(-1.6, 1.6, 2)
+        # from 20 um above the top to 20 um into it: the last steps of an approach, a push
+        p = np.array([xy[0], xy[1], 0.5 + rng.uniform(-0.02, 0.02)])
+        c = np.diag(rng.uniform(0.01, 0.1, 3))  # mm/N: a 10-100 N/mm servoed arm
+        ref = copy.deepcopy(wp)
+        want = _probe_reference(ref, p, c)
+        got = wp.probe(p, 0.5, c)
+        assert np.array_equal(got, want) and got.dtype == want.dtype
+        assert np.array_equal(wp._broken, ref._broken)
+        clear += wp.indentation(p, 0.5) == 0.0
+        contacts += bool(got.any())
+    assert clear > 50 and contacts > 50  # the draws cover both sides of contact
+
+
 def _stressed_reference(wp: Workpiece, xy: np.ndarray, bridges: bool) -> Any:
     """``Workpiece._stressed`` before it kept to the candidate cells: distances, sectors and
     floors over the ligament search's whole box."""

@@ -309,6 +309,10 @@ class Workpiece:
         Pushing unsupported structure (Lambda >= 0.5) further than the membrane across the
         groove beside it can stretch (``MEMBRANE_FAILURE_STRAIN``) counts as membrane damage."""
         p = np.asarray(p_mm, dtype=np.float64).reshape(3)
+        if self.indentation(p, radius_mm) == 0.0:
+            # Clear of the surface unloaded: the balance's first step, f(0), is this same
+            # indentation, so it would hold zero force. Most periods of an approach end here.
+            return np.zeros(3)
         iy, ix = self._cell(p[:2])
         n = self._normal(iy, ix)
         if compliance_mm_n is not None:

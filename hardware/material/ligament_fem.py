@@ -25,9 +25,10 @@ dependency: this module imports it only when a solve is asked for.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -120,14 +121,35 @@ def thickness(
     return np.clip(out, 0.0, None)
 
 
+@functools.lru_cache(maxsize=4)
+def _basis(contour_r_mm: float, burr_r_mm: float, inset_mm: float, fine_mm: float) -> Any:
+    """The Morley basis on ``_mesh``, which depends on the geometry only (a bisection over
+    k_f or a grid of ligaments solves on one mesh many times)."""
+    import skfem
+
+    case = PlateCase(0.0, 0.0, 0.0, contour_r_mm, inset_mm, burr_r_mm)
+    p, t = _mesh(case, fine_mm)
+    mesh = skfem.MeshTri(np.ascontiguousarray(p), np.ascontiguousarray(t))
+    return skfem.Basis(mesh, skfem.ElementTriMorley(), intorder=2)
+
+
+def _spd_solve(a: Any, b: FloatArray, **_: Any) -> FloatArray:
+    """The clamped plate's stiffness is symmetric positive definite: SuperLU in its
+    symmetric mode with diagonal pivots (the same COLAMD ordering) fills in about half as
+    much as its default, partial pivoting; the solutions agree to ~1e-10 relative."""
+    from scipy.sparse.linalg import splu
+
+    lu = splu(a.tocsc(), diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+    out: FloatArray = lu.solve(np.asarray(b, dtype=np.float64))
+    return out
+
+
 def solve(case: PlateCase, profile: LigamentProfile, *, fine_mm: float = 0.01) -> FemResult:
     """Stiffness and ligament stress of a unit probe load (see the module)."""
     import skfem
     from skfem.helpers import dd, ddot, trace
 
-    p, t = _mesh(case, fine_mm)
-    mesh = skfem.MeshTri(np.ascontiguousarray(p), np.ascontiguousarray(t))
-    basis = skfem.Basis(mesh, skfem.ElementTriMorley(), intorder=2)
+    basis = _basis(case.contour_r_mm, case.burr_r_mm, case.inset_mm, fine_mm)
     e = case.youngs_gpa * 1e3  # N/mm^2
     nu = case.poisson
     rw = case.contour_r_mm
@@ -146,7 +168,7 @@ def solve(case: PlateCase, profile: LigamentProfile, *, fine_mm: float = 0.01) -
     f = np.zeros(basis.N)
     f[basis.nodal_dofs[0, 0]] = 1.0  # node 0 is the probe point
     clamped = basis.get_dofs().all()
-    u = skfem.solve(*skfem.condense(k, f, D=clamped))
+    u = skfem.solve(*skfem.condense(k, f, D=clamped), solver=_spd_solve)
     deflection = float(u[basis.nodal_dofs[0, 0]])
     # bending stress at the quadrature points of the ligament
     field = basis.interpolate(u)

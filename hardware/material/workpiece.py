@@ -309,15 +309,16 @@ class Workpiece:
         Pushing unsupported structure (Lambda >= 0.5) further than the membrane across the
         groove beside it can stretch (``MEMBRANE_FAILURE_STRAIN``) counts as membrane damage."""
         p = np.asarray(p_mm, dtype=np.float64).reshape(3)
-        if self.indentation(p, radius_mm) == 0.0:
-            # Clear of the surface unloaded: the balance's first step, f(0), is this same
-            # indentation, so it would hold zero force. Most periods of an approach end here.
+        unloaded = self.indentation(p, radius_mm)
+        if unloaded == 0.0:
+            # Clear of the surface unloaded: the balance's first step, f(0), would hold zero
+            # force. Most periods of an approach end here.
             return np.zeros(3)
         iy, ix = self._cell(p[:2])
         n = self._normal(iy, ix)
         if compliance_mm_n is not None:
             c_n = float(n @ np.asarray(compliance_mm_n, dtype=np.float64) @ n)
-            mag, _ = self._balance(p, n, c_n, radius_mm)
+            mag, _ = self._balance(p, n, c_n, radius_mm, unloaded)
             p = p + c_n * mag * n
         delta = self.indentation(p, radius_mm) * n[2]  # along the normal, not the vertical
         if delta <= 0.0:
@@ -461,28 +462,27 @@ class Workpiece:
         return True
 
     def _balance(
-        self, p_free: FloatArray, n: FloatArray, c_n: float, radius_mm: float
+        self,
+        p_free: FloatArray,
+        n: FloatArray,
+        c_n: float,
+        radius_mm: float,
+        indentation_mm: float | None = None,
     ) -> tuple[float, int]:
-        """Solve F = f(p_free + c_n F n) by bisection (F - f is monotone in F)."""
-
-        at = _contact_xy(p_free, n, radius_mm)
-        support: tuple[float, float] | None = None
+        """Solve F = f(p_free + c_n F n) by bisection (F - f is monotone in F).
+        ``indentation_mm``: the unloaded burr's, where the caller has it (f(0) needs it)."""
         # (a ligament that breaks on the way is the caller's, ``probe``: it re-balances)
-
-        def f(force: float) -> float:
-            nonlocal support
-            q = p_free + c_n * force * n
-            delta = self.indentation(q, radius_mm) * n[2]
-            if delta <= 0.0:
-                return 0.0
-            # Looked up only in contact: in the air of an approach, every cell crossed cost
-            # its rays and ligaments (~2 ms) for nothing, a third of the demo's probing CPU.
-            if support is None:
-                support = (self.local_k_b(at), self.support_loss(at))
-            return self.probe_force_magnitude(q[:2], delta, support)
-
-        hi = f(0.0)
-        if hi <= 0.0 or c_n <= 0.0 or support is None:
+        if indentation_mm is None:
+            indentation_mm = self.indentation(p_free, radius_mm)
+        delta = indentation_mm * n[2]
+        if delta <= 0.0:
+            return 0.0, 0
+        # Looked up only in contact: in the air of an approach, every cell crossed cost its
+        # rays and ligaments (~2 ms) for nothing, a third of the demo's probing CPU.
+        at = _contact_xy(p_free, n, radius_mm)
+        support = (self.local_k_b(at), self.support_loss(at))
+        hi = self.probe_force_magnitude(p_free[:2], delta, support)
+        if hi <= 0.0 or c_n <= 0.0:
             return hi, 0
         # The bisection on [0, hi] in one compiled call (kernel.py: ~20 steps of f there
         # instead of ~20 Python calls of ~15 us, once per control period in contact).

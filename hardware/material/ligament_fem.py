@@ -135,8 +135,8 @@ def _basis(contour_r_mm: float, burr_r_mm: float, inset_mm: float, fine_mm: floa
 
 def _spd_solve(a: Any, b: FloatArray, **_: Any) -> FloatArray:
     """The clamped plate's stiffness is symmetric positive definite: SuperLU in its
-    symmetric mode with diagonal pivots (the same COLAMD ordering) fills in about half as
-    much as its default, partial pivoting; the solutions agree to ~1e-10 relative."""
+    symmetric mode with diagonal pivots (the same COLAMD ordering) factorises it in about
+    half the time of its default, partial pivoting; the solutions agree to ~1e-10 relative."""
     from scipy.sparse.linalg import splu
 
     lu = splu(a.tocsc(), diag_pivot_thresh=0.0, options={"SymmetricMode": True})

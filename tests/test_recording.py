@@ -8,6 +8,7 @@ import os
 import signal
 import subprocess
 import sys
+import warnings
 from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
@@ -271,6 +272,26 @@ def test_runs_list_reads_the_catalogue_from_the_recordings(
     assert "not a Rerun recording" in rows["junk.rrd"]["error"]
 
 
+def _cut_inside_a_message(data: bytes, scratch: Path) -> bytes:
+    """The recording cut at the first byte from its middle that leaves a message part
+    written. A cut within the 16-byte header that follows a whole message reads as the end
+    of the file (what a writer killed between two messages leaves); the recording's size
+    varies from run to run, so a fixed offset sometimes fell there."""
+    for cut in range(len(data) // 2, len(data)):
+        path = scratch / "cut.rrd"
+        path.write_bytes(data[:cut])
+        try:
+            with warnings.catch_warnings():  # a cut file has no footer
+                warnings.simplefilter("ignore")
+                for _ in RrdReader(str(path)).stream():
+                    pass
+        except (RuntimeError, ValueError, OSError):
+            return data[:cut]
+        finally:
+            path.unlink()
+    raise AssertionError("no cut of the recording leaves a message part written")
+
+
 @pytest.mark.parametrize("kind", ["missing", "junk", "truncated", "directory"])
 def test_view_and_runs_list_refuse_bad_input_in_one_line(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], kind: str
@@ -281,8 +302,7 @@ def test_view_and_runs_list_refuse_bad_input_in_one_line(
     if kind == "junk":
         bad.write_bytes(b"hello, not rerun")
     elif kind == "truncated":
-        data = good.read_bytes()
-        bad.write_bytes(data[: len(data) // 2 + 7])  # cut inside a message
+        bad.write_bytes(_cut_inside_a_message(good.read_bytes(), tmp_path))
     elif kind == "directory":
         bad.mkdir()
     for argv in (["view", str(bad)], ["runs", "list", str(bad)]):

@@ -305,12 +305,16 @@ def test_the_stressed_ligaments_are_the_whole_box_form_bit_for_bit(gap_deg: floa
     pick = rng.choice(len(iy), 40, replace=False)
     wp._broken[iy[pick], ix[pick]] = True
     loaded = 0
-    for _ in range(40):
-        xy = rng.uniform(-1.8, 1.8, 2)
-        for bridges in (True, False):
-            (gy, gx), got = wp._stressed(xy, wp._rays(xy), bridges)
-            (wy, wx), want = _stressed_reference(wp, xy, bridges)
-            assert np.array_equal(gy, wy) and np.array_equal(gx, wx)
-            assert got.dtype == want.dtype and np.array_equal(got, want)
-            loaded += got.size > 0
-    assert loaded > 20
+    for deeper in (False, True):
+        if deeper:  # the groove cells kept between lookups are forgotten at a removal
+            mill_circle(wp, 1.0, 0.31, gap_deg=90.0)
+            wp._broken[iy[pick[:20]], ix[pick[:20]]] = False
+        for _ in range(40):
+            xy = rng.uniform(-1.8, 1.8, 2)
+            for bridges in (True, False):
+                (gy, gx), got = wp._stressed(xy, wp._rays(xy), bridges)
+                (wy, wx), want = _stressed_reference(wp, xy, bridges)
+                assert np.array_equal(gy, wy) and np.array_equal(gx, wx)
+                assert got.dtype == want.dtype and np.array_equal(got, want)
+                loaded += got.size > 0
+    assert loaded > 40

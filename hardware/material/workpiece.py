@@ -106,6 +106,11 @@ class Workpiece:
     _milled: tuple[slice, slice] | None = field(init=False, default=None)
     """The box of every cell milled below its outer surface, until the next removal (None:
     not known; an empty box where nothing is milled)."""
+    _grooves: tuple[IntArray, IntArray, FloatArray, FloatArray] | None = field(
+        init=False, default=None
+    )
+    """Every groove cell with bone above the through tolerance, broken or not (row-major):
+    (iy, ix, ligament, plate), until the next removal (``_groove_cells``)."""
     _pressure: FloatArray = field(init=False)
     _x: FloatArray = field(init=False)
     _y: FloatArray = field(init=False)
@@ -141,6 +146,7 @@ class Workpiece:
         """Forget what the last removal changed: the support seen from cells, the milled box."""
         self._near.clear()
         self._milled = None
+        self._grooves = None
 
     def _milled_box(self) -> tuple[slice, slice]:
         """The box of the cells milled below their outer surface (empty if none)."""
@@ -411,6 +417,25 @@ class Workpiece:
         keep = floor & (unit > 0.0)
         return (iy[keep], ix[keep]), unit[keep]
 
+    def _groove_cells(self) -> tuple[IntArray, IntArray, FloatArray, FloatArray]:
+        """Every groove cell with bone left above the through tolerance, in row-major order:
+        (iy, ix), that bone and the plate's thickness above the tolerance (mm). Kept until
+        the next removal: probing removes nothing, and each lookup after a ligament broke
+        took this over the whole milled box again (~5 ms of a ~8 ms support lookup)."""
+        if self._grooves is None:
+            m = self.params
+            # a ligament is a groove cell, so milled: only the milled box can hold one
+            sy, sx = self._milled_box()
+            top = self.top_z_mm[sy, sx]
+            outer = self.truth.outer_z_mm[sy, sx]
+            inner = self.truth.inner_z_mm[sy, sx]
+            left = top - inner - m.through_tol_mm
+            groove = (top < outer) & (outer - top >= GROOVE_FRACTION * (outer - inner))
+            jy, jx = np.nonzero(groove & (left > 0.0))
+            full = np.clip(outer[jy, jx] - inner[jy, jx] - m.through_tol_mm, 1e-3, None)
+            self._grooves = (jy + sy.start, jx + sx.start, left[jy, jx], full)
+        return self._grooves
+
     def _ligaments(
         self, xy: FloatArray, reach_mm: float
     ) -> tuple[tuple[IntArray, IntArray], FloatArray, FloatArray, FloatArray] | None:
@@ -418,30 +443,22 @@ class Workpiece:
         (iy, ix), distance from ``xy``, ligament and plate above the through tolerance (mm).
         None if there are none. Only the candidates' distances are computed: over the whole
         box, its hypot (and ``_stressed``'s arctan2) were half of a support lookup."""
-        m = self.params
         box = self._bbox(xy - reach_mm, xy + reach_mm)
         if box is None:
             return None
-        # a ligament is a groove cell, so milled: only the milled box can hold one
-        my, mx = self._milled_box()
-        sy = slice(max(box[0].start, my.start), min(box[0].stop, my.stop))
-        sx = slice(max(box[1].start, mx.start), min(box[1].stop, mx.stop))
-        if sy.start >= sy.stop or sx.start >= sx.stop:
-            return None
-        top = self.top_z_mm[sy, sx]
-        outer = self.truth.outer_z_mm[sy, sx]
-        inner = self.truth.inner_z_mm[sy, sx]
-        left = top - inner - m.through_tol_mm
-        groove = (top < outer) & (outer - top >= GROOVE_FRACTION * (outer - inner))
-        jy, jx = np.nonzero(groove & (left > 0.0) & ~self._broken[sy, sx])
-        iy, ix = jy + sy.start, jx + sx.start
+        sy, sx = box
+        gy, gx, left, full = self._groove_cells()
+        # row-major, so the box's rows are one run of the list
+        a, b = np.searchsorted(gy, (sy.start, sy.stop))
+        gy, gx, left, full = gy[a:b], gx[a:b], left[a:b], full[a:b]
+        pick = (gx >= sx.start) & (gx < sx.stop)
+        pick[pick] = ~self._broken[gy[pick], gx[pick]]
+        iy, ix = gy[pick], gx[pick]
         dist = np.hypot(self._x[ix] - xy[0], self._y[iy] - xy[1])
         inside = dist <= reach_mm
         if not inside.any():
             return None
-        jy, jx = jy[inside], jx[inside]
-        full = np.clip(outer[jy, jx] - inner[jy, jx] - m.through_tol_mm, 1e-3, None)
-        return (iy[inside], ix[inside]), dist[inside], left[jy, jx], full
+        return (iy[inside], ix[inside]), dist[inside], left[pick][inside], full[pick][inside]
 
     def breaking_load_n(self, xy: FloatArray) -> float:
         """The probe force at ``xy`` that breaks the weakest ligament near it (inf: none)."""

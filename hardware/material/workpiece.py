@@ -421,7 +421,7 @@ class Workpiece:
         """Every groove cell with bone left above the through tolerance, in row-major order:
         (iy, ix), that bone and the plate's thickness above the tolerance (mm). Kept until
         the next removal: probing removes nothing, and each lookup after a ligament broke
-        took this over the whole milled box again (~5 ms of a ~8 ms support lookup)."""
+        rescanned the whole milled box (~1 ms of a ~5 ms lookup in the egg demo)."""
         if self._grooves is None:
             m = self.params
             # a ligament is a groove cell, so milled: only the milled box can hold one

@@ -318,3 +318,16 @@ def test_the_stressed_ligaments_are_the_whole_box_form_bit_for_bit(gap_deg: floa
                 assert got.dtype == want.dtype and np.array_equal(got, want)
                 loaded += got.size > 0
     assert loaded > 40
+
+
+def test_the_gears_inverse_on_many_rows_is_row_by_row_bit_for_bit() -> None:
+    """``_Engine.tip_stream`` inverts the gears' error on a pass's rows at once: the same
+    floats as one row at a time (its form before), on the robot's own gears. Unit: one row."""
+    from biomill_hardware.mujoco.robot import TransmissionError
+
+    te = TransmissionError.of_robot(len(READY_Q))
+    rows = np.random.default_rng(2).uniform(-3.0, 3.0, (2000, len(READY_Q)))
+    together = te.motor(rows)
+    assert np.array_equal(together, np.array([te.motor(q) for q in rows]))
+    assert np.array_equal(te.motor(rows[::3]), np.array([te.motor(q) for q in rows[::3]]))
+    assert not np.array_equal(together, rows)  # the gears' error is there to invert

@@ -472,9 +472,10 @@ class _Engine:
     def tip_stream(self, since_s: float) -> TipTrace:
         """The buffered burr positions after ``since_s`` from the encoders' angles."""
         order = self._buffered_after(since_s)
-        xyz = np.array(
-            [self.kin.burr_pose(self.servo.te.motor(q))[0] * 1000.0 for q in self.q_buf[order]]
-        ).reshape(-1, 3)
+        # the gears' inverse on every row at once (the same elementwise floats as row by row;
+        # row by row it was most of a pass's trace)
+        q = self.servo.te.motor(self.q_buf[order])
+        xyz = np.array([self.kin.burr_pose(qi)[0] * 1000.0 for qi in q]).reshape(-1, 3)
         return TipTrace(self.ft_buf[order, 0].copy(), Points(R, xyz))
 
     def trace(self, since_s: float, period_s: float) -> RigTrace:

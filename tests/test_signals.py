@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import pytest
@@ -34,21 +35,53 @@ def _entities(path: Path) -> set[str]:
     return {chunk.entity_path for chunk in RrdReader(str(path)).stream()}
 
 
+SET_UP_STAGES = (
+    "connect",
+    "prior",
+    "capture",
+    "reconstruction",
+    "segmentation",
+    "registration",
+    "calibration",
+    "trajectory",
+)
+
+
+def _wait_for(proc: subprocess.Popen[str], rrd: Path, entity: str) -> None:
+    """Until the run's partial recording (readable to its last flush, ~1 s behind) holds
+    ``entity``: a signal then lands in a known stage whatever the machine's speed (a fixed
+    90 s wait came after the end of a 67 s run on an idle machine)."""
+    partial = rrd.with_name(f".{rrd.name}.partial")
+    deadline = time.monotonic() + 600.0
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, f"the run ended before {entity} was recorded"
+        time.sleep(0.5)
+        if not partial.exists():
+            continue
+        try:
+            with warnings.catch_warnings():  # a partial file has no footer
+                warnings.simplefilter("ignore")
+                if entity in _entities(partial):
+                    return
+        except (RuntimeError, ValueError, OSError):  # a message half written: read again
+            continue
+    raise AssertionError(f"{entity} not recorded within 600 s")
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize(
-    ("signals", "after_s", "code"),
+    ("signals", "after", "code"),
     [
-        ((signal.SIGINT,), 25.0, 130),  # during the set-up stages
-        ((signal.SIGINT, signal.SIGINT), 90.0, 130),  # a double Ctrl-C, later (milling)
-        ((signal.SIGTERM,), 90.0, 143),
+        ((signal.SIGINT,), "/r/mi/left", 130),  # once the pair is captured: set-up stages
+        ((signal.SIGINT, signal.SIGINT), "/run/state", 130),  # a double Ctrl-C, in control
+        ((signal.SIGTERM,), "/run/state", 143),
     ],
 )
 def test_a_signal_ends_the_run_in_the_safe_stop(
-    tmp_path: Path, signals: tuple[int, ...], after_s: float, code: int
+    tmp_path: Path, signals: tuple[int, ...], after: str, code: int
 ) -> None:
     proc, rrd = _start(tmp_path)
-    time.sleep(after_s)
-    assert proc.poll() is None, "the run ended before the signal"
+    _wait_for(proc, rrd, after)
     for s in signals:
         proc.send_signal(s)
         time.sleep(0.2)
@@ -58,6 +91,8 @@ def test_a_signal_ends_the_run_in_the_safe_stop(
     name = signal.Signals(signals[0]).name
     assert result["interrupted"] == name
     assert result["fault"].startswith(f"aborted: {name} during ")
+    stage = result["fault"].removeprefix(f"aborted: {name} during ")
+    assert (stage == "control") if after == "/run/state" else (stage in SET_UP_STAGES), stage
     state = result["safe_state"]
     assert state["spindle_running"] is False and state["problems"] == []
     assert state["tip_r_mm"][2] > 5.0  # parked up and aside, not in the specimen

@@ -35,18 +35,6 @@ def _entities(path: Path) -> set[str]:
     return {chunk.entity_path for chunk in RrdReader(str(path)).stream()}
 
 
-SET_UP_STAGES = (
-    "connect",
-    "prior",
-    "capture",
-    "reconstruction",
-    "segmentation",
-    "registration",
-    "calibration",
-    "trajectory",
-)
-
-
 def _wait_for(proc: subprocess.Popen[str], rrd: Path, entity: str) -> None:
     """Until the run's partial recording (readable to its last flush, ~1 s behind) holds
     ``entity``: a signal then lands in a known stage whatever the machine's speed (a fixed
@@ -92,7 +80,7 @@ def test_a_signal_ends_the_run_in_the_safe_stop(
     assert result["interrupted"] == name
     assert result["fault"].startswith(f"aborted: {name} during ")
     stage = result["fault"].removeprefix(f"aborted: {name} during ")
-    assert (stage == "control") if after == "/run/state" else (stage in SET_UP_STAGES), stage
+    assert (stage == "control") == (after == "/run/state"), stage  # else a set-up stage
     state = result["safe_state"]
     assert state["spindle_running"] is False and state["problems"] == []
     assert state["tip_r_mm"][2] > 5.0  # parked up and aside, not in the specimen

@@ -38,7 +38,7 @@ def _entities(path: Path) -> set[str]:
 def _wait_for(proc: subprocess.Popen[str], rrd: Path, entity: str) -> None:
     """Until the run's partial recording (readable to its last flush, ~1 s behind) holds
     ``entity``: a signal then lands in a known stage whatever the machine's speed (a fixed
-    90 s wait came after the end of a 67 s run on an idle machine)."""
+    90 s wait outlasts the 67 s wall a whole run took alone on the idle machine)."""
     partial = rrd.with_name(f".{rrd.name}.partial")
     deadline = time.monotonic() + 600.0
     while time.monotonic() < deadline:

@@ -117,6 +117,11 @@ def main() -> None:
         f"outcome {report.outcome} / {ev.get('outcome')}, refinements "
         f"{report.refinement_iterations}, fault {report.fault}"
     )
+    print(
+        f"bridge cells {ev.get('bridge_cells')}, ligament breaks {ev.get('ligament_breaks')}, "
+        f"damage events {ev.get('damage_events')} (milling) {ev.get('probe_damage_events')} "
+        f"(probe), max overcut {1e3 * float(ev.get('max_overcut_mm', float('nan'))):.1f} um"
+    )
     first_bad = None
     for r in rows:
         left = np.array(r["left_mm"]) * 1e3

@@ -119,8 +119,8 @@ def main() -> None:
     )
     print(
         f"bridge cells {ev.get('bridge_cells')}, ligament breaks {ev.get('ligament_breaks')}, "
-        f"damage events {ev.get('damage_events')} (milling) {ev.get('probe_damage_events')} "
-        f"(probe), max overcut {1e3 * float(ev.get('max_overcut_mm', float('nan'))):.1f} um"
+        f"damage events {ev.get('damage_events')} ({ev.get('probe_damage_events')} of them "
+        f"probe readings), max overcut {1e3 * float(ev.get('max_overcut_mm', float('nan'))):.1f} um"
     )
     first_bad = None
     for r in rows:
